@@ -18,7 +18,9 @@ and the dynamics
 
 with :math:`k_j := 0` in Rundown, :math:`K_o = k_o l_o^2`, :math:`C_o = c_o l_o^2`,
 :math:`J_t = J_{tool} + J_{cable} + J_{operator}`. Measured outputs
-``y = [i, ω, T_t, ψ̈, φ]`` (the encoder angle φ makes every mode observable).
+``y = [i, ω, T_t, ψ̈, φ_enc]`` (the encoder angle makes every mode observable). The
+encoder reads the physical motor angle relative to the body, which does not jump at snug:
+in the plant's T and S modes ``φ_enc = φ + N θ_snug`` (an output offset ``e``).
 
 Two views of mode S are provided:
 
@@ -197,6 +199,10 @@ def _plant_mode(p: ParameterTable, phase: str, op: Operator, name: str) -> Mode:
     C = _outputs7(p, A)
     e = np.zeros(5)
     e[3] = c[PSI_DOT]
+    if phase != "R":
+        # The encoder reads the physical motor angle; the model's φ was shifted by
+        # −N θ_snug at snug, so the output adds it back and stays continuous.
+        e[4] = v.N * v.theta_snug
     return Mode(name, STATE_NAMES, A, B, C, np.zeros((5, 1)), c, e)
 
 
