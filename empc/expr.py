@@ -82,7 +82,7 @@ def _eval(node: ast.AST, names: frozenset[str], constants: Mapping[str, float], 
 
 
 def parse_affine(text: str, names: Sequence[str], constants: Mapping[str, float] | None = None,
-                 where: str = "expression") -> Affine:
+                 where: str = "expression", shown: str | None = None) -> Affine:
     """Parse ``text`` into an :class:`Affine` over ``names``.
 
     ``constants`` (e.g. model parameters, ``pi``) may appear as numbers. Errors name
@@ -96,7 +96,7 @@ def parse_affine(text: str, names: Sequence[str], constants: Mapping[str, float]
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as exc:
         raise ValueError(f"{where}: cannot parse {text!r}: {exc.msg}") from None
-    out = _eval(tree, frozenset(names), consts, f"{where} ({text!r})")
+    out = _eval(tree, frozenset(names), consts, f"{where} ({(shown or text.strip())!r})")
     if not all(math.isfinite(v) for v in out.coef.values()) or not math.isfinite(out.const):
         raise ValueError(f"{where}: {text!r} has a non-finite coefficient")
     return out
@@ -115,7 +115,7 @@ def parse_inequality(text: str, names: Sequence[str], constants: Mapping[str, fl
             lhs, _, rhs = text.partition(op)
             if any(o in rhs for o in OPS) or "=" in rhs or "=" in lhs.replace(op, ""):
                 raise ValueError(f"{where}: {text!r} must contain exactly one comparison")
-            a = parse_affine(lhs, names, constants, where)
-            b = parse_affine(rhs, names, constants, where)
+            a = parse_affine(lhs, names, constants, where, shown=text)
+            b = parse_affine(rhs, names, constants, where, shown=text)
             return _combine(a, b, -1.0), op
     raise ValueError(f"{where}: {text!r} has no comparison operator (one of {', '.join(OPS)})")
