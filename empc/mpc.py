@@ -56,7 +56,7 @@ except ImportError:  # pragma: no cover - interim, while empc/mpqp/__init__.py i
     from .mpqp.problem import MPQP
 
 __all__ = [
-    "Track", "Bound", "Slack", "Input", "Interval", "Terminal", "MPCSpec",
+    "Track", "Bound", "LinearSignal", "Slack", "Input", "Interval", "Terminal", "MPCSpec",
     "CondensedMPC", "condense", "solve_direct", "solve_condensed",
 ]
 
@@ -120,7 +120,9 @@ class Bound:
     lower, upper : float
         Limits; ``±inf`` for none (no constraint row is made for an infinite limit).
     steps : tuple of int, optional
-        Prediction steps (1..Hp) at which the bound applies; ``None`` for every step.
+        Prediction steps (1..Hp) at which the bound applies; ``None`` for every step 1..Hp.
+        Step 0 is allowed: it bounds the current signal, i.e. restricts θ to a parameter
+        set (for states and D = 0 outputs a row with A = 0; such rows are put last).
     relative_to : str, optional
         A reference parameter name: the limits become :math:`r + \\ell` and :math:`r + h`.
     soft : str, optional
@@ -151,8 +153,8 @@ class Bound:
         if self.steps is not None:
             steps = tuple(self.steps)
             for s in steps:
-                if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1:
-                    raise ValueError(f"{tag}.steps: entries must be integers ≥ 1, got {s!r}")
+                if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0:
+                    raise ValueError(f"{tag}.steps: entries must be integers ≥ 0, got {s!r}")
             if len(set(steps)) != len(steps):
                 raise ValueError(f"{tag}.steps: duplicate steps in {steps}")
             if not steps:
@@ -162,6 +164,30 @@ class Bound:
             _name(f"{tag}.relative_to", self.relative_to)
         if self.soft is not None:
             _name(f"{tag}.soft", self.soft)
+
+
+@dataclass(frozen=True)
+class LinearSignal:
+    """A derived signal :math:`s = \\sum_k c_k s_k + c_0` of states/outputs (e.g. a spring
+    torque that is not a model output), usable in tracks and bounds by ``name``."""
+
+    name: str
+    terms: tuple[tuple[str, float], ...]
+    offset: float = 0.0
+
+    def __post_init__(self):
+        _name("LinearSignal.name", self.name)
+        terms = tuple(self.terms.items()) if isinstance(self.terms, Mapping) else tuple(self.terms)
+        if not terms:
+            raise ValueError(f"LinearSignal({self.name}).terms: empty")
+        out = []
+        for k, t in enumerate(terms):
+            if not (isinstance(t, tuple) and len(t) == 2):
+                raise ValueError(f"LinearSignal({self.name}).terms[{k}]: must be (signal, coefficient), got {t!r}")
+            out.append((_name(f"LinearSignal({self.name}).terms[{k}]", t[0]),
+                        _num(f"LinearSignal({self.name}).terms[{k}]", t[1])))
+        object.__setattr__(self, "terms", tuple(out))
+        object.__setattr__(self, "offset", _num(f"LinearSignal({self.name}).offset", self.offset))
 
 
 @dataclass(frozen=True)
@@ -342,6 +368,8 @@ class MPCSpec:
         The soft-constraint groups named by ``Bound.soft``; every group must be used.
     references : tuple of Interval
         Reference parameters (θ's last block), by name, with their box and scale.
+    signals : tuple of LinearSignal
+        Derived signals (linear combinations of states and outputs).
     terminal : Terminal, optional
     name : str
     """
@@ -355,6 +383,7 @@ class MPCSpec:
     bounds: tuple[Bound, ...] = ()
     slacks: tuple[Slack, ...] = ()
     references: tuple[Interval, ...] = ()
+    signals: tuple[LinearSignal, ...] = ()
     terminal: Terminal | None = None
     name: str = ""
 
@@ -380,7 +409,8 @@ class MPCSpec:
                 raise ValueError(f"MPCSpec.blocks: lengths {blocks} sum to {sum(blocks)}, not Hp = {Hp}")
             object.__setattr__(self, "blocks", tuple(int(L) for L in blocks))
         for fld, typ in (("inputs", Input), ("state_box", Interval), ("tracks", Track),
-                         ("bounds", Bound), ("slacks", Slack), ("references", Interval)):
+                         ("bounds", Bound), ("slacks", Slack), ("references", Interval),
+                         ("signals", LinearSignal)):
             val = tuple(getattr(self, fld))
             for k, v in enumerate(val):
                 if not isinstance(v, typ):
@@ -388,7 +418,7 @@ class MPCSpec:
             object.__setattr__(self, fld, val)
         if not self.inputs:
             raise ValueError("MPCSpec.inputs: at least one input is needed")
-        for fld in ("inputs", "state_box", "slacks", "references"):
+        for fld in ("inputs", "state_box", "slacks", "references", "signals"):
             names = [v.name for v in getattr(self, fld)]
             dup = sorted({n for n in names if names.count(n) > 1})
             if dup:
@@ -451,7 +481,7 @@ class _Signals:
             raise ValueError(f"{field_name}: unknown signal {name!r}; known: {', '.join(self.names)}") from None
 
 
-def _signals(model: DiscreteModel, output_names) -> _Signals:
+def _signals(model: DiscreteModel, output_names, derived=()) -> _Signals:
     n, m = model.n, model.m
     snames = tuple(model.state_names) if model.state_names else tuple(f"x{k}" for k in range(n))
     if len(snames) != n:
@@ -472,6 +502,20 @@ def _signals(model: DiscreteModel, output_names) -> _Signals:
         rows_C.append(model.C[k])
         rows_D.append(model.D[k])
         rows_e.append(model.e[k])
+    for d in derived:
+        if d.name in names:
+            raise ValueError(f"MPCSpec.signals: {d.name!r} is already a state or output name")
+        c, dd, ee = np.zeros(n), np.zeros(m), d.offset
+        for k, (s, w) in enumerate(d.terms):
+            if s not in names:
+                raise ValueError(f"MPCSpec.signals[{d.name}].terms[{k}]: unknown signal {s!r}; "
+                                 f"known: {', '.join(names)}")
+            i = names.index(s)
+            c, dd, ee = c + w * rows_C[i], dd + w * rows_D[i], ee + w * rows_e[i]
+        names.append(d.name)
+        rows_C.append(c)
+        rows_D.append(dd)
+        rows_e.append(ee)
     return _Signals(tuple(names), np.array(rows_C), np.array(rows_D).reshape(len(names), m),
                     np.array(rows_e))
 
@@ -657,9 +701,11 @@ def condense(spec: MPCSpec, model: DiscreteModel, output_names=None,
     output_names : sequence of str, optional
         Names of the model's outputs (default ``y0, y1, ...``).
     row_tol : float
-        A constraint row whose z- and θ-coefficients are all below ``row_tol`` times its
-        largest physical coefficient magnitude is *constant*: dropped if it holds
-        (recorded in ``dropped_rows``), an error if it cannot hold.
+        Coefficients below ``row_tol`` times a row's largest magnitude count as zero.
+        A row without decision variables (it restricts θ only, e.g. a step-0 bound or a
+        signal that no input reaches) is dropped when it holds over the whole θ box, and
+        recorded in ``dropped_rows``; it is an error when it holds nowhere in the box.
+        No other row is removed (duplicates and rows redundant for other reasons stay).
 
     Returns
     -------
@@ -679,7 +725,7 @@ def condense(spec: MPCSpec, model: DiscreteModel, output_names=None,
     """
     if not isinstance(model, DiscreteModel):
         raise ValueError(f"model: must be a DiscreteModel, got {type(model).__name__}")
-    sig = _signals(model, output_names)
+    sig = _signals(model, output_names, spec.signals)
     _check_against_model(spec, model, sig)
     n, m, Hp = model.n, model.m, spec.Hp
     lengths, starts = spec.block_lengths, spec.block_starts
@@ -759,11 +805,11 @@ def condense(spec: MPCSpec, model: DiscreteModel, output_names=None,
         M += Xi.T @ P @ Xi
 
     # Constraints gᵀw ≤ 0.
-    rows, labels = [], []
+    rows, labels, last_rows, last_labels = [], [], [], []
 
-    def add(g: np.ndarray, label: str) -> None:
-        rows.append(g)
-        labels.append(label)
+    def add(g: np.ndarray, label: str, last: bool = False) -> None:
+        (last_rows if last else rows).append(g)
+        (last_labels if last else labels).append(label)
 
     for c, inp in enumerate(spec.inputs):
         for b in range(nb):
@@ -797,22 +843,32 @@ def condense(spec: MPCSpec, model: DiscreteModel, output_names=None,
                 g[one] -= sgn * lim
                 if bd.soft:
                     g[iz_eps[bd.soft]] -= 1.0
-                add(g, f"{bd.signal}[{j}] {op} {rel}{lim:g} ({kind})")
+                add(g, f"{bd.signal}[{j}] {op} {rel}{lim:g} ({kind})", last=(j == 0))
     for g_ in spec.slacks:
         g = np.zeros(W)
         g[iz_eps[g_.name]] = -1.0
         add(g, f"eps_{g_.name} >= 0")
+    rows += last_rows
+    labels += last_labels
 
     G = np.array(rows).reshape(len(rows), W)
+    th_lo = np.array([iv.lower for iv in theta_iv])
+    th_hi = np.array([iv.upper for iv in theta_iv])
     keep, dropped = [], []
     for r in range(G.shape[0]):
-        coef = np.abs(G[r, :one]).max(initial=0.0)
-        if coef <= row_tol * max(np.abs(G[r]).max(initial=0.0), 1.0):
-            if G[r, one] <= 0:
+        big = row_tol * max(np.abs(G[r]).max(initial=0.0), 1.0)
+        if np.abs(G[r, :nz]).max(initial=0.0) <= big:
+            # No decision variable: the row restricts θ only. Its largest value over the
+            # box (interval arithmetic, exact for one row) decides whether it is redundant.
+            gt = np.where(np.abs(G[r, nz:one]) <= big, 0.0, G[r, nz:one])
+            worst = G[r, one] + np.sum(np.maximum(gt * th_lo, gt * th_hi))
+            if worst <= 0:
                 dropped.append(labels[r])
                 continue
-            raise ValueError(f"constraint {labels[r]} cannot hold for any θ (it reduces to "
-                             f"{G[r, one]:g} <= 0)")
+            best = G[r, one] + np.sum(np.minimum(gt * th_lo, gt * th_hi))
+            if best > 0:
+                raise ValueError(f"constraint {labels[r]} cannot hold for any θ in the box "
+                                 f"(its least value over the box is {best:g} > 0)")
         keep.append(r)
     G = G[keep]
     labels = [labels[r] for r in keep]
@@ -902,7 +958,7 @@ def solve_direct(spec: MPCSpec, model: DiscreteModel, theta_phys, output_names=N
         The optimal cost :math:`J` (``inf`` if infeasible).
     """
     import cvxpy as cp
-    sig = _signals(model, output_names)
+    sig = _signals(model, output_names, spec.signals)
     _check_against_model(spec, model, sig)
     n, m, Hp = model.n, model.m, spec.Hp
     th = np.asarray(theta_phys, float)
@@ -928,7 +984,7 @@ def solve_direct(spec: MPCSpec, model: DiscreteModel, theta_phys, output_names=N
             cons.append(nu[j] == nu[j - 1])
 
     def sig_expr(k, j):
-        uj = nu[min(j, Hp - 1)]
+        uj = nu[min(j, Hp - 1)]  # u_Hp is held at u_{Hp-1}
         return (sig.Cs[k] * xs) @ xi[j] + (sig.Ds[k] * us) @ uj + sig.es[k]
 
     def ref_val(ref):

@@ -9,8 +9,8 @@ import pytest
 from scipy.linalg import solve_discrete_are
 
 from empc.discretise import DiscreteModel, discretise
-from empc.mpc import (Bound, Input, Interval, MPCSpec, Slack, Terminal, Track, condense,
-                      solve_condensed, solve_direct)
+from empc.mpc import (Bound, Input, Interval, LinearSignal, MPCSpec, Slack, Terminal, Track,
+                      condense, solve_condensed, solve_direct)
 
 
 def double_integrator(Ts: float = 1.0) -> DiscreteModel:
@@ -266,6 +266,29 @@ def test_constant_rows_are_dropped_or_rejected():
         condense(MPCSpec(**common, bounds=(Bound("y", upper=0.0),)), m, ("y",))
 
 
+def test_step_zero_rows_restrict_theta_and_derived_signals():
+    model = double_integrator(0.5)
+    sum_pv = LinearSignal("pv", (("p", 1.0), ("v", 2.0)))
+    common = dict(Hp=3, inputs=(Input("u", -1, 1, R_delta=1.0),), state_box=DI_BOX,
+                  tracks=(Track("pv", 1.0),), signals=(sum_pv,))
+    # p + 2v ≤ 3 at step 0: a θ-only row (A = 0), kept since the box reaches p + 2v = 9.
+    c = condense(MPCSpec(**common, bounds=(Bound("pv", upper=3.0, steps=(0,)),)), model)
+    q = c.mpqp
+    assert c.row_labels[-1] == "pv[0] <= 3 (hard)"
+    assert np.all(q.A[-1] == 0)
+    np.testing.assert_allclose(q.B[-1] / q.b[-1] / c.theta_scale, [-1 / 3, -2 / 3, 0.0], atol=1e-14)
+    assert solve_condensed(c, [2.0, 1.0, 0.0])[0] is None      # p + 2v = 4 > 3
+    assert solve_condensed(c, [2.0, 0.4, 0.0])[0] is not None
+    assert solve_direct(c.spec, model, [2.0, 1.0, 0.0])[0] is None
+    # p + 2v ≤ 10 holds over the whole box: dropped.
+    c2 = condense(MPCSpec(**common, bounds=(Bound("pv", upper=10.0, steps=(0,)),)), model)
+    assert c2.dropped_rows == ("pv[0] <= 10 (hard)",)
+    with pytest.raises(ValueError, match=r"pv\[0\] <= -10 \(hard\) cannot hold for any θ in the box"):
+        condense(MPCSpec(**common, bounds=(Bound("pv", upper=-10.0, steps=(0,)),)), model)
+    with pytest.raises(ValueError, match=r"signals\[bad\]\.terms\[0\]: unknown signal 'q'"):
+        condense(MPCSpec(**common | dict(signals=(sum_pv, LinearSignal("bad", (("q", 1.0),))))), model)
+
+
 def test_first_move_law_matches_the_qp_in_an_active_region():
     model = double_integrator(0.2)
     spec = MPCSpec(Hp=8, Hc=3, inputs=(Input("u", -1.0, 1.0, R_delta=0.1),), state_box=DI_BOX,
@@ -355,7 +378,9 @@ def test_oracle_agreement_at_random_parameters():
     (lambda: Track("p", float("nan")), r"Track\(p\)\.weight: must not be NaN"),
     (lambda: Bound("p", 2.0, 1.0), r"Bound\(p\): lower = 2.0 > upper = 1.0"),
     (lambda: Bound("p"), r"both limits are infinite"),
-    (lambda: Bound("p", upper=1.0, steps=(0, 2)), r"Bound\(p\)\.steps: entries must be integers ≥ 1"),
+    (lambda: Bound("p", upper=1.0, steps=(-1, 2)), r"Bound\(p\)\.steps: entries must be integers ≥ 0"),
+    (lambda: Bound("p", upper=1.0, steps=(2, 2)), r"Bound\(p\)\.steps: duplicate steps"),
+    (lambda: LinearSignal("s", ()), r"LinearSignal\(s\)\.terms: empty"),
     (lambda: Interval("x", 1.0, 1.0), r"box\[x\]: empty or degenerate"),
     (lambda: Interval("x", 2.0, 1.0), r"box\[x\]: empty"),
     (lambda: Interval("x", float("nan"), 1.0), r"box\[x\]\.lower: must not be NaN"),

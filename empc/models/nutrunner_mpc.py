@@ -32,6 +32,11 @@ Parameter boxes (physical units) cover the closed loop of each mode:
   so that part of the box is infeasible and the runtime must fall back there); θ ∈
   [−0.1, θ_snug + 0.1], φ ∈ N·θ ± (twist margin); θ̇ ∈ [−20, 120] rad/s.
 
+Parameter set (default on): θ is further restricted by step-0 rows to −40 ≤ T_t ≤ 80 Nm
+and −40 ≤ k_t(φ/N − θ − ψ) ≤ 80 Nm (transmission and spring torque), as the benchmark
+mpQPs do: the box corners combine twists and speeds no tightening reaches (T_t of
+several hundred Nm), and cutting them keeps the explicit solution smaller.
+
 Scales (θ_phys = scale·θ_scaled) follow the benchmark: i 80, φ 66, ω 6000, θ 1, θ̇ 110,
 ψ 0.1, ψ̇ 5, u_prev 80, r 50; Δu moves 80 A; the slack 1 Nm.
 """
@@ -39,12 +44,12 @@ Scales (θ_phys = scale·θ_scaled) follow the benchmark: i 80, φ 66, ω 6000, 
 from __future__ import annotations
 
 from ..discretise import DiscreteModel, discretise
-from ..mpc import Bound, Input, Interval, MPCSpec, Slack, Track
+from ..mpc import Bound, Input, Interval, LinearSignal, MPCSpec, Slack, Track
 from ..params import NUTRUNNER_PARAMETERS, ParameterTable
 from .nutrunner import OUTPUT_NAMES, design_matrices, tool_speed_to_omega
 
 __all__ = ["HP60_OMEGA_STEPS", "design_model", "tightening_spec", "rundown_spec",
-           "tightening_box", "rundown_box"]
+           "tightening_box", "rundown_box", "spring_torque", "parameter_set"]
 
 #: The steps at which the long-horizon variant bounds ω.
 HP60_OMEGA_STEPS = (1, 2, 3, 5, 10, 20, 40, 60)
@@ -95,6 +100,19 @@ def _variant(variant: str):
     return variant == "thesis"
 
 
+def spring_torque(p: ParameterTable = NUTRUNNER_PARAMETERS) -> LinearSignal:
+    """The transmission spring torque :math:`k_t(\\varphi/N - \\theta - \\psi)` as a derived signal."""
+    v = p.v
+    return LinearSignal("T_spring", (("phi", v.k_t / v.N), ("theta", -v.k_t), ("psi", -v.k_t)))
+
+
+def parameter_set(T_range: tuple[float, float] = (-40.0, 80.0)) -> tuple[Bound, ...]:
+    """Step-0 bounds restricting θ to physically reachable torques: ``T_range`` on the
+    transmission torque T_t and on the spring torque (the benchmark's four A = 0 rows)."""
+    lo, hi = T_range
+    return (Bound("T_t", lo, hi, steps=(0,)), Bound("T_spring", lo, hi, steps=(0,)))
+
+
 def _common_bounds(p: ParameterTable, thesis: bool) -> tuple[Bound, ...]:
     v = p.v
     if thesis:
@@ -104,7 +122,8 @@ def _common_bounds(p: ParameterTable, thesis: bool) -> tuple[Bound, ...]:
 
 def tightening_spec(p: ParameterTable = NUTRUNNER_PARAMETERS, variant: str = "thesis",
                     Q: float = 1000.0, dT: float = 1.0, rho: float | None = None,
-                    r_box: tuple[float, float] = (10.0, 55.0)) -> MPCSpec:
+                    r_box: tuple[float, float] = (10.0, 55.0),
+                    T_range: tuple[float, float] | None = (-40.0, 80.0)) -> MPCSpec:
     """Tightening: track T_t = r (a parameter), soft T_t ≤ r + dT.
 
     Parameters
@@ -118,6 +137,8 @@ def tightening_spec(p: ParameterTable = NUTRUNNER_PARAMETERS, variant: str = "th
         Quadratic slack penalty; default 1e5 (thesis) or 1e7 (hp60).
     r_box : (float, float)
         The target-torque box [Nm].
+    T_range : (float, float) or None
+        The parameter set (see :func:`parameter_set`); ``None`` for the plain box.
     """
     thesis = _variant(variant)
     rho = (1e5 if thesis else 1e7) if rho is None else rho
@@ -127,21 +148,23 @@ def tightening_spec(p: ParameterTable = NUTRUNNER_PARAMETERS, variant: str = "th
         state_box=tightening_box(p),
         tracks=(Track("T_t", Q, "r"),),
         bounds=_common_bounds(p, thesis) + (
-            Bound("T_t", upper=dT, steps=soft_steps, relative_to="r", soft="torque"),),
+            Bound("T_t", upper=dT, steps=soft_steps, relative_to="r", soft="torque"),)
+        + (parameter_set(T_range) if T_range is not None else ()),
+        signals=(spring_torque(p),),
         slacks=(Slack("torque", rho, 0.0, 1.0),),
         references=(Interval("r", r_box[0], r_box[1], 50.0),),
         name=f"nutrunner_tightening_{variant}")
 
 
 def rundown_spec(p: ParameterTable = NUTRUNNER_PARAMETERS, variant: str = "thesis",
-                 Q: float = 1000.0, omega_ref: float | None = None) -> MPCSpec:
+                 Q: float = 1000.0, omega_ref: float | None = None,
+                 T_range: tuple[float, float] | None = (-40.0, 80.0)) -> MPCSpec:
     """Rundown: track ω = ω_ref (constant; default the table's tool speed, 5760 rad/s)."""
     thesis = _variant(variant)
     w = tool_speed_to_omega(p.value("tool_speed_rpm"), p) if omega_ref is None else omega_ref
     return MPCSpec(
         Hp=25 if thesis else 60, Hc=10 if thesis else 2, inputs=(_input(p),),
         state_box=rundown_box(p), tracks=(Track("omega", Q, float(w)),),
-        bounds=_common_bounds(p, thesis), name=f"nutrunner_rundown_{variant}")
+        bounds=_common_bounds(p, thesis) + (parameter_set(T_range) if T_range is not None else ()),
+        signals=(spring_torque(p),), name=f"nutrunner_rundown_{variant}")
 
-
-OUTPUTS = OUTPUT_NAMES
