@@ -22,23 +22,6 @@ __all__ = ["Scenario", "ScenarioResult", "SCENARIOS", "DEFAULT_SCENARIO", "run_s
            "calibrate_preload", "scenario_names"]
 
 
-class _Persist:
-    """Keeps a controller's run going after it reports ``done`` (so the metrics see the tail)."""
-
-    def __init__(self, inner: Controller):
-        self.inner = inner
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def step(self, s):
-        return self.inner.step(s)
-
-    def info(self) -> dict[str, float]:
-        f = getattr(self.inner, "info", None)
-        return f() if callable(f) else {}
-
-
 @dataclass(frozen=True)
 class Scenario:
     """One named nutrunner run.
@@ -127,8 +110,8 @@ def _simulate(cfg: Config, sc: Scenario, p: ParameterTable, operator: str, prelo
     plant = nr.build_plant(p, operator, preload)
     sensor = (Sensor(cfg.sensor.outputs, 0.0, (), cfg.sensor.quantum) if sc.ideal_sensor
               else cfg.sensor)
-    ctl = _Persist(sc.controller(p, cfg.sensor.outputs))
-    return simulate(plant, ctl, sc.t_final, cfg.Ts, sensor, h=cfg.h, seed=seed)
+    ctl = sc.controller(p, cfg.sensor.outputs)
+    return simulate(plant, ctl, sc.t_final, cfg.Ts, sensor, h=cfg.h, seed=seed, stop_when_done=False)
 
 
 def calibrate_preload(cfg: Config, sc: Scenario, p: ParameterTable, seed: int = 0,

@@ -196,7 +196,7 @@ def _whole(value: float, step: float, what: str) -> int:
 
 def simulate(plant: HybridPlant, controller: Controller, t_final: float, Ts: float,
              sensor: Sensor, h: float = 5e-6, seed: int = 0,
-             stacks: ModeStacks | None = None) -> Trajectory:
+             stacks: ModeStacks | None = None, stop_when_done: bool = True) -> Trajectory:
     """Simulate ``plant`` in closed loop with ``controller`` sampled at ``Ts``.
 
     Parameters
@@ -217,6 +217,9 @@ def simulate(plant: HybridPlant, controller: Controller, t_final: float, Ts: flo
         Seed of the noise generator.
     stacks : ModeStacks, optional
         Precomputed stacks (reuse across runs of the same plant, ``h`` and ``Ts``).
+    stop_when_done : bool
+        End the run as soon as ``controller.done`` is true (otherwise run to ``t_final``;
+        the controller keeps being called).
 
     Returns
     -------
@@ -346,7 +349,7 @@ def simulate(plant: HybridPlant, controller: Controller, t_final: float, Ts: flo
                 last_event[chosen.event] = t_sw
             offset += first + 1
         u_prev = u
-        if getattr(controller, "done", False):
+        if stop_when_done and getattr(controller, "done", False):
             end = (k + 1) * n_s + 1
             n_samples = k + 1
             break
