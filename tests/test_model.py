@@ -127,3 +127,10 @@ def test_plant_modes_and_transitions():
     assert not S.A[3].any() and not S.A[4].any()
     with pytest.raises(ValueError, match="unknown operator model 'tired'"):
         nr.build_plant(P, "tired")
+
+
+def test_docs_parameter_table_is_the_code_table():
+    from pathlib import Path
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "nutrunner.md").read_text()
+    block = doc.split("<!-- parameter-table:begin -->\n")[1].split("\n<!-- parameter-table:end -->")[0]
+    assert block.strip() == P.to_markdown().strip()
