@@ -29,6 +29,8 @@ block), :math:`\\Delta u^- \\le \\Delta u_b \\le \\Delta u^+`, and signal bounds
 :math:`\\ell \\le s_{j} \\le h` at every step :math:`j = 1..H_p` or at chosen steps, the limits
 optionally offset by a reference parameter (:math:`s_j \\le r + h`) and optionally soft
 (:math:`s_j \\le h + \\varepsilon_g`, one slack :math:`\\varepsilon_g \\ge 0` per group).
+A bound at step 0 restricts θ itself (a parameter set, rows with :math:`A = 0`). Signals may
+also be derived linear combinations (:class:`LinearSignal`).
 
 Condensing eliminates the states: with the parameter
 :math:`\\theta = [\\hat x;\\ u_{-1};\\ r]` and the decision :math:`z = [\\Delta u_0;\\dots;
