@@ -934,8 +934,10 @@ def solve_condensed(cmpc: CondensedMPC, theta_phys, tol: float = 1e-10):
     bl = np.full_like(bu, -1e30)
     z, _, flag, _ = daqp.solve(np.array(q.H, dtype=float), f, np.array(q.A, dtype=float), bu, bl,
                                np.zeros(bu.size, dtype=np.int32), primal_tol=tol)
-    if flag < 1:
+    if flag == -1:  # DAQP: primal infeasible
         return None, math.inf
+    if flag < 1:
+        raise RuntimeError(f"solve_condensed: DAQP exit flag {flag} at θ = {np.asarray(theta_phys)}")
     return np.asarray(z), cmpc.cost(theta_phys, z)
 
 
