@@ -1,0 +1,194 @@
+"""Small dense LPs for the exploration: DAQP first, HiGHS as a fallback.
+
+All LPs here are tiny (a few parameters, tens of rows) and there are many of
+them, so the per-call overhead dominates: ``daqp.solve`` costs ~10 µs a call,
+HiGHS through ``highspy`` ~0.5 ms.  DAQP solves LPs by proximal-point
+iterations on a dual active-set QP solver; when it reports anything but
+success (or infeasibility) the LP is re-solved with HiGHS' dual simplex.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import daqp
+import highspy
+
+__all__ = ["chebyshev", "lp_max", "LPStats"]
+
+_INF = 1e30
+
+
+class LPStats:
+    """Counters for the LPs solved (process-local)."""
+
+    daqp = 0
+    highs = 0
+
+
+def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
+    """min c'x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub via HiGHS.
+
+    Returns (x, status) with status 'optimal', 'infeasible' or 'failed'.
+    """
+    LPStats.highs += 1
+    nv = c.shape[0]
+    rows = [A_ub] + ([A_eq] if A_eq is not None else [])
+    Amat = np.vstack(rows) if rows else np.zeros((0, nv))
+    rl = np.concatenate([np.full(A_ub.shape[0], -highspy.kHighsInf)]
+                        + ([b_eq] if A_eq is not None else []))
+    ru = np.concatenate([b_ub] + ([b_eq] if A_eq is not None else []))
+    h = highspy.Highs()
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("primal_feasibility_tolerance", 1e-10)
+    h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+    lp = highspy.HighsLp()
+    lp.num_col_ = nv
+    lp.num_row_ = Amat.shape[0]
+    lp.col_cost_ = np.asarray(c, float)
+    lp.col_lower_ = np.full(nv, -highspy.kHighsInf) if lb is None else np.where(np.isfinite(lb), lb, -highspy.kHighsInf)
+    lp.col_upper_ = np.full(nv, highspy.kHighsInf) if ub is None else np.where(np.isfinite(ub), ub, highspy.kHighsInf)
+    lp.row_lower_ = rl
+    lp.row_upper_ = ru
+    Ac = np.asfortranarray(Amat)
+    nz = Ac != 0
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(nz.sum(axis=0))]).astype(np.int32)
+    idx = [np.flatnonzero(nz[:, j]) for j in range(nv)]
+    lp.a_matrix_.index_ = np.concatenate(idx).astype(np.int32) if idx else np.zeros(0, np.int32)
+    lp.a_matrix_.value_ = np.concatenate([Ac[ix, j] for j, ix in enumerate(idx)]) if idx else np.zeros(0)
+    h.passModel(lp)
+    h.run()
+    st = h.getModelStatus()
+    if st == highspy.HighsModelStatus.kOptimal:
+        return np.array(h.getSolution().col_value), "optimal"
+    if st == highspy.HighsModelStatus.kInfeasible:
+        return None, "infeasible"
+    return None, "failed"
+
+
+def _certify(c, A, bu, bl, x, lam):
+    """Polish a DAQP LP answer on its active set and certify optimality.
+
+    Multipliers of the (nonzero-λ) active rows are recomputed by least squares,
+    the point is projected onto those rows, and the answer is accepted only if
+    the point is primal feasible, the multipliers are dual feasible and the
+    duality gap is below 1e-10 (relative).
+    """
+    lam = np.asarray(lam)
+    lmax = np.abs(lam).max() if lam.size else 0.0
+    act = np.flatnonzero(np.abs(lam) > 1e-12 * max(lmax, 1.0))
+    sc = 1.0 + np.abs(c).max()
+    if act.size == 0:
+        return bool(np.abs(c).max() <= 1e-12), x
+    Aa = A[act]
+    upper = lam[act] > 0
+    ra = np.where(upper, bu[act], bl[act])
+    la, *_ = np.linalg.lstsq(Aa.T, -c, rcond=None)
+    if np.abs(Aa.T @ la + c).max() > 1e-10 * sc:
+        return False, x
+    eq = bu[act] - bl[act] <= 1e-14 * (1 + np.abs(bu[act]))
+    if np.any((la * np.where(upper, 1.0, -1.0) < -1e-12 * sc) & ~eq):
+        return False, x
+    xp = x + np.linalg.lstsq(Aa, ra - Aa @ x, rcond=None)[0]
+    viol = max(np.max(A @ xp - bu), np.max(bl - A @ xp))
+    if viol > 1e-10 * (1.0 + np.abs(bu[np.abs(bu) < 1e20]).max(initial=0.0)):
+        return False, x
+    gap = c @ xp + la @ ra
+    if abs(gap) > 1e-10 * (sc + abs(c @ xp)):
+        return False, x
+    return True, xp
+
+
+def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None):
+    """DAQP LP; an 'optimal' answer is accepted only with a certificate.
+
+    DAQP's proximal-point LP iterations can stop slightly short of the optimum
+    on thin polytopes, so its multipliers are checked: dual residual
+    ``‖c + Aᵀλ‖∞`` and duality gap must be below 1e-9 (relative), else the
+    flag 0 sends the caller to HiGHS.
+    """
+    LPStats.daqp += 1
+    if bl is None:
+        bl = np.full(bu.shape[0], -_INF)
+    x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12)
+    if flag == 1 or flag == 2:
+        ok, x = _certify(c, A, bu, bl, x, info["lam"])
+        if not ok:
+            return x, 0
+    return x, flag
+
+
+def chebyshev(E, e, eq_row=None, eq_rhs=0.0, rmax=1.0):
+    """Chebyshev ball of ``{t : E t <= e}`` (rows of ``E`` of unit norm).
+
+    Solves  max r  s.t.  E t + r <= e,  r <= rmax  (and ``eq_row · t = eq_rhs`` if
+    given, which gives the ball of a facet inside its hyperplane).
+
+    Returns
+    -------
+    (center, radius) ; radius is ``-inf`` when the set is empty.
+    """
+    m, p = E.shape
+    c = np.zeros(p + 1)
+    c[p] = -1.0
+    rows = [np.hstack([E, np.ones((m, 1))])]
+    bu = [e]
+    sense = [np.zeros(m, dtype=np.intc)]
+    if eq_row is not None:
+        rows.append(np.append(eq_row, 0.0)[None, :])
+        bu.append(np.array([eq_rhs]))
+        sense.append(np.array([5], dtype=np.intc))
+    Acat = np.vstack(rows)
+    bcat = np.concatenate(bu)
+    bl = np.full(bcat.shape[0], -_INF)
+    if eq_row is not None:
+        bl[-1] = eq_rhs
+    # bound on r as an explicit row (DAQP: rows after simple bounds)
+    rb = np.zeros((1, p + 1))
+    rb[0, p] = 1.0
+    Acat = np.vstack([Acat, rb])
+    bcat = np.append(bcat, rmax)
+    bl = np.append(bl, -_INF)
+    sn = np.concatenate(sense + [np.zeros(1, dtype=np.intc)])
+    x, flag = _daqp_lp(c, Acat, bcat, sn, bl=bl)
+    if flag == 1 or flag == 2:
+        return x[:p], float(x[p])
+    if flag == -1:
+        return None, -np.inf
+    # fallback
+    x, st = _highs_solve(c, np.hstack([E, np.ones((m, 1))]), e,
+                         A_eq=None if eq_row is None else np.append(eq_row, 0.0)[None, :],
+                         b_eq=None if eq_row is None else np.array([eq_rhs]),
+                         ub=np.append(np.full(p, np.inf), rmax))
+    if st == "optimal":
+        return x[:p], float(x[p])
+    return None, -np.inf
+
+
+def lp_max(cobj, E, e, eq_row=None, eq_rhs=0.0):
+    """max cobj·t s.t. E t <= e (and eq_row·t = eq_rhs).
+
+    Returns (t, value), or (None, -inf) when infeasible.  The feasible set must
+    be bounded in the direction ``cobj`` (callers include the parameter box).
+    """
+    cobj = np.asarray(cobj, float)
+    sense = np.zeros(E.shape[0], dtype=np.intc)
+    bl = None
+    if eq_row is not None:
+        E = np.vstack([E, eq_row[None, :]])
+        e = np.append(e, eq_rhs)
+        sense = np.append(sense, np.intc(5)).astype(np.intc)
+        bl = np.full(E.shape[0], -_INF)
+        bl[-1] = eq_rhs
+    x, flag = _daqp_lp(-cobj, E, e, sense, bl=bl)
+    if flag == 1 or flag == 2:
+        return x, float(cobj @ x)
+    if flag == -1:
+        return None, -np.inf
+    if eq_row is not None:
+        x, st = _highs_solve(-cobj, E[:-1], e[:-1], A_eq=E[-1:], b_eq=e[-1:])
+    else:
+        x, st = _highs_solve(-cobj, E, e)
+    if st == "optimal":
+        return x, float(cobj @ x)
+    return None, -np.inf

@@ -1,0 +1,636 @@
+"""Exact explicit solution of strictly convex mpQPs by active-set graph exploration.
+
+Notation (see ``docs/mpqp.md`` for the full derivation)
+-------------------------------------------------------
+The parameter box is mapped to ``t ∈ [-1, 1]^p`` by ``θ = c + s ⊙ t``.  With the
+Cholesky factor ``H = RᵀR`` and ``u = R z + R⁻ᵀ(f + Fθ)`` the mpQP becomes the
+parametric least-distance problem (LDP)
+
+    min ½‖u‖²   s.t.   M u ≤ d(t) = D t + d₀,
+
+``M = diag(σ) A R⁻¹`` with the rows scaled to unit norm (σᵢ = 1/‖AᵢR⁻¹‖).  For an
+active set 𝒜 with linearly independent rows (LICQ) the KKT conditions give
+
+    λ_𝒜(t) = −G_𝒜𝒜⁻¹ d_𝒜(t),   slack_𝒩(t) = d_𝒩(t) − G_𝒩𝒜 G_𝒜𝒜⁻¹ d_𝒜(t),   G = M Mᵀ,
+
+and the critical region ``CR_𝒜 = {t : λ_𝒜(t) ≥ 0, slack_𝒩(t) ≥ 0} ∩ Θ``.  Every
+half-space of ``CR_𝒜`` carries the label of one constraint ``i``.
+
+Exploration rule
+----------------
+Start from the optimal active set at an interior point of the feasible parameter
+set.  For each full-dimensional region popped from the queue, find its facets;
+across the facet labelled ``i`` (not a facet of Θ) the neighbour is ``𝒜 ⊕ {i}``
+(add ``i`` if it was inactive, remove it if it was active) whenever that set
+satisfies LICQ and gives a full-dimensional region — then it matches the facet
+exactly.  Otherwise (primal degeneracy, LICQ violated, lower-dimensional
+candidate, several constraints on one hyperplane) the facet is resolved
+geometrically: the QP is solved just beyond a point of the facet, the strictly
+active set there is the neighbour, and the part of the facet that neighbour does
+not cover is split off and resolved in turn until the facet is covered or shown
+to be on the boundary of the feasible set.  Each optimal active set is expanded
+once (a hash set of active sets).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import warnings
+from collections import deque
+
+import numpy as np
+import daqp
+from scipy.linalg import cho_solve, solve_triangular
+
+from . import lp as _lp
+from .problem import MPQP
+from .solution import CriticalRegion, MPQPSolution
+
+__all__ = ["solve", "InfeasibleProblemError", "NotPositiveDefiniteError", "IncompleteSolutionWarning"]
+
+
+class InfeasibleProblemError(ValueError):
+    """The QP is infeasible for every θ in the box."""
+
+
+class NotPositiveDefiniteError(ValueError):
+    """H is not (numerically) positive definite."""
+
+
+class IncompleteSolutionWarning(UserWarning):
+    """The exploration stopped early (region budget or time limit)."""
+
+
+_INF = 1e30
+
+
+class _Explorer:
+    """Problem data in normalised LDP form plus the per-region machinery."""
+
+    def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
+                 seed: int = 0):
+        self.prob = prob
+        n, p, m = prob.n, prob.p, prob.m
+        self.n, self.p = n, p
+        self.rng = np.random.default_rng(seed)
+        self.min_radius = float(min_radius)
+        self.tol_facet = 0.1 * self.min_radius
+        self.tol_in = 1e-9
+
+        H = np.array(prob.H, float)
+        hs = max(np.abs(np.diag(H)).max(), np.abs(H).max(), 1e-300)
+        if regularize is not None:
+            if not (np.isfinite(regularize) and regularize > 0):
+                raise ValueError(f"regularize must be a positive finite number, got {regularize!r}")
+            H = H + float(regularize) * hs * np.eye(n)
+        w = np.linalg.eigvalsh(H)
+        if w[0] <= 1e-13 * max(w[-1], 1e-300):
+            raise NotPositiveDefiniteError(
+                f"H is not positive definite: smallest eigenvalue {w[0]:.3e}, largest {w[-1]:.3e} "
+                f"(ratio {w[0] / max(w[-1], 1e-300):.2e}); the mpQP solver needs a strictly convex QP. "
+                f"Pass regularize=1e-8 (adds 1e-8*max|H| to the diagonal) to solve a regularised problem.")
+        self.H = H
+        Lc = np.linalg.cholesky(H)
+        R = Lc.T
+        self.R = R
+        self.cth = (prob.theta_max + prob.theta_min) / 2
+        self.sth = (prob.theta_max - prob.theta_min) / 2
+        q0 = prob.f + prob.F @ self.cth
+        Q = prob.F * self.sth
+        w0 = prob.b + prob.B @ self.cth
+        W = prob.B * self.sth
+        Hq = cho_solve((Lc, True), np.column_stack([Q, q0]))   # H^{-1}[Q q0]
+        self.Hq = Hq
+        Rinv = solve_triangular(R, np.eye(n))
+        MA = prob.A @ Rinv
+        rn = np.linalg.norm(MA, axis=1)
+        Dfull = np.column_stack([W, w0]) + prob.A @ Hq          # d(t) unscaled
+        rscale = rn.max() if m else 1.0
+        zero = rn <= 1e-12 * max(rscale, 1e-300)
+        # --- parameter-only constraints from zero rows:  0 <= w0 + W t
+        PE, Pe = [], []
+        for i in np.flatnonzero(zero):
+            a = -Dfull[i, :p]
+            g = Dfull[i, p]
+            na = np.linalg.norm(a)
+            if na <= 1e-12 * max(abs(g), np.abs(W).max(), 1e-300):
+                if g < -1e-12 * max(np.abs(prob.b).max(), 1e-300):
+                    raise InfeasibleProblemError(
+                        f"constraint row {i} has A[{i}] = 0 and reads 0 <= {g:.6g} for every θ: "
+                        f"the QP is infeasible everywhere")
+                continue
+            PE.append(a / na)
+            Pe.append(g / na)
+        box_E = np.vstack([np.eye(p), -np.eye(p)])
+        box_e = np.ones(2 * p)
+        if PE:
+            PE = np.array(PE)
+            Pe = np.array(Pe)
+            PE, Pe = _dedupe_rows(PE, Pe)
+            keep = np.array([np.abs(r).sum() > g + 1e-12 for r, g in zip(PE, Pe)], bool)
+            PE, Pe = PE[keep], Pe[keep]
+        else:
+            PE, Pe = np.zeros((0, p)), np.zeros(0)
+        self.TE = np.vstack([PE, box_E])
+        self.Te = np.concatenate([Pe, box_e])
+        self.n_param_rows = self.TE.shape[0]
+        # --- kept constraints: scale rows, drop duplicates
+        kept = np.flatnonzero(~zero)
+        sig = 1.0 / rn[kept]
+        M = MA[kept] * sig[:, None]
+        Dbar = Dfull[kept] * sig[:, None]
+        if kept.size:
+            key = np.column_stack([M, Dbar / max(np.abs(Dbar).max(), 1e-300)])
+            uniq = _unique_rows(key, 1e-10)
+            kept, sig, M, Dbar = kept[uniq], sig[uniq], M[uniq], Dbar[uniq]
+        self.kept = kept
+        self.sig = sig
+        self.M = M
+        self.Dbar = Dbar
+        self.mk = kept.size
+        self.G = M @ M.T
+        self.RinvMt = Rinv @ M.T
+        self.dscale = max(np.abs(Dbar).max() if kept.size else 0.0, 1e-300)
+        self.n_zero_rows = int(zero.sum())
+        self.n_duplicate_rows = int((~zero).sum() - kept.size)
+        self.cache = {}
+        self.cache_order = deque()
+        self.n_fallback = 0
+        self.n_unresolved = 0
+        self.n_qp = 0
+
+    # ------------------------------------------------------------ QP oracle
+    def qp_active_set(self, t):
+        """Solve the LDP at t with DAQP.  Returns the strictly active set or None if infeasible."""
+        self.n_qp += 1
+        d = self.Dbar[:, :self.p] @ t + self.Dbar[:, self.p]
+        if self.mk == 0:
+            return ()
+        x, _, flag, info = daqp.solve(np.eye(self.n), np.zeros(self.n), self.M, d,
+                                      np.full(self.mk, -_INF), primal_tol=1e-11, iter_limit=10000)
+        if flag < 0:
+            if flag == -1:
+                return None
+            return "failed"
+        lam = np.asarray(info["lam"])
+        lmax = max(np.abs(lam).max(), 1e-300)
+        S = np.flatnonzero(lam > 1e-10 * max(lmax, 1e-6 * self.dscale))
+        return tuple(int(i) for i in S)
+
+    # --------------------------------------------------------- region data
+    def region(self, AS):
+        """Rows of CR_AS in t.  Returns None (LICQ broken / empty) or a dict."""
+        hit = self.cache.get(AS)
+        if hit is not None:
+            return hit if hit is not False else None
+        data = self._region(AS)
+        self.cache[AS] = data if data is not None else False
+        self.cache_order.append(AS)
+        if len(self.cache_order) > 20000:
+            self.cache.pop(self.cache_order.popleft(), None)
+        return data
+
+    def _region(self, AS):
+        p = self.p
+        a = np.array(AS, dtype=np.intp)
+        if a.size > self.n:
+            return None
+        mask = np.ones(self.mk, bool)
+        mask[a] = False
+        N = np.flatnonzero(mask)
+        if a.size:
+            Gaa = self.G[np.ix_(a, a)]
+            try:
+                Lc = np.linalg.cholesky(Gaa)
+            except np.linalg.LinAlgError:
+                return None
+            if np.diag(Lc).min() ** 2 < 1e-10:
+                return None
+            Y = cho_solve((Lc, True), self.Dbar[a])
+            S = self.Dbar[N] - self.G[np.ix_(N, a)] @ Y
+        else:
+            Y = np.zeros((0, p + 1))
+            S = self.Dbar[N]
+        h = np.empty((self.mk, p))
+        g = np.empty(self.mk)
+        h[a] = Y[:, :p]
+        g[a] = -Y[:, p]
+        h[N] = -S[:, :p]
+        g[N] = S[:, p]
+        nh = np.linalg.norm(h, axis=1)
+        const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
+        if np.any(g[const] < -1e-9 * self.dscale):
+            return None
+        lab = np.flatnonzero(~const)
+        E = np.vstack([h[lab] / nh[lab, None], self.TE])
+        e = np.concatenate([g[lab] / nh[lab], self.Te])
+        labels = np.concatenate([lab, np.full(self.n_param_rows, -1)])
+        center, r = _lp.chebyshev(E, e)
+        if r < self.min_radius:
+            return None
+        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r)
+
+    def is_full(self, AS):
+        return self.region(AS) is not None
+
+    # -------------------------------------------------------------- facets
+    def facets(self, data):
+        """Non-redundant rows of a region.  Returns list of (row, group, center, radius)."""
+        E, e, c = data["E"], data["e"], data["center"]
+        p = self.p
+        nrow = E.shape[0]
+        slack = e - E @ c
+        # cheap filter: rows implied by the box
+        cand = np.abs(E).sum(axis=1) > e + 1e-12
+        cand[-2 * p:] = True
+        # ray shooting from the Chebyshev centre: first row hit is a facet
+        ndir = 8 * p + 8
+        Dd = self.rng.standard_normal((ndir, p))
+        Dd = np.vstack([Dd / np.linalg.norm(Dd, axis=1, keepdims=True), np.eye(p), -np.eye(p)])
+        ED = E @ Dd.T                                  # (rows, dirs)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            T = np.where(ED > 1e-14, slack[:, None] / ED, np.inf)
+        hitrows = np.unique(np.argmin(T, axis=0))
+        facet_rows = {}
+        is_hit = np.zeros(nrow, bool)
+        is_hit[hitrows] = True
+        done = np.zeros(nrow, bool)
+        order = list(hitrows) + [j for j in np.flatnonzero(cand) if not is_hit[j]]
+        for j in order:
+            if done[j]:
+                continue
+            dup = np.flatnonzero((E @ E[j] > 1 - 1e-10) & (np.abs(e - e[j]) < 1e-10))
+            done[dup] = True
+            if is_hit[j] and len(dup) == 1:
+                facet_rows[j] = (dup, None, None)
+                continue
+            others = np.ones(nrow, bool)
+            others[dup] = False
+            fc, fr = _lp.chebyshev(E[others], e[others], eq_row=E[j], eq_rhs=e[j])
+            if fr > self.tol_facet:
+                facet_rows[j] = (dup, fc, fr)
+        return facet_rows
+
+    def facet_ball(self, data, j, dup):
+        E, e = data["E"], data["e"]
+        others = np.ones(E.shape[0], bool)
+        others[dup] = False
+        return _lp.chebyshev(E[others], e[others], eq_row=E[j], eq_rhs=e[j])
+
+    # ----------------------------------------------------------- expansion
+    def expand(self, AS):
+        """Region record of AS and the optimal active sets adjacent to it."""
+        data = self.region(AS)
+        if data is None:
+            raise RuntimeError(f"active set {AS} is not a full-dimensional region")
+        facets = self.facets(data)
+        labels = data["labels"]
+        neighbours = []
+        for j, (dup, fc, fr) in facets.items():
+            lab = labels[dup]
+            if np.any(lab < 0):
+                continue      # facet of the parameter set Θ
+            if lab.size == 1:
+                i = int(lab[0])
+                A2 = _toggle(AS, i)
+                if self.is_full(A2):
+                    neighbours.append(A2)
+                    continue
+            if fc is None:
+                fc, fr = self.facet_ball(data, j, dup)
+                if fr <= self.tol_facet:
+                    continue
+            self.n_fallback += 1
+            neighbours.extend(self.cover_facet(data, j, dup, fc, fr))
+        rows = np.array(sorted(facets), dtype=np.intp)
+        return self.record(data, rows), neighbours
+
+    def neighbour_at(self, c, r, nrm, box_ok=True):
+        """Optimal active set just beyond the facet point c (normal nrm)."""
+        infeasible = 0
+        tries = 0
+        for attempt in range(5):
+            sc = 10.0 ** (-attempt)
+            for _ in range(2):
+                tries += 1
+                v = self.rng.standard_normal(self.p)
+                v -= (v @ nrm) * nrm
+                nv = np.linalg.norm(v)
+                t_on = c + (0.3 * r * sc * self.rng.random() / nv) * v if nv > 0 else c.copy()
+                delta = max(0.02 * r * sc, 50 * self.tol_in)
+                t_out = t_on + delta * nrm
+                if np.any(self.TE @ t_out > self.Te + 1e-12):
+                    infeasible += 1
+                    continue
+                S = self.qp_active_set(t_out)
+                if S is None:
+                    infeasible += 1
+                    continue
+                if S == "failed":
+                    continue
+                d2 = self.region(S)
+                if d2 is None:
+                    continue
+                v_out = np.max(d2["E"] @ t_out - d2["e"])
+                v_on = np.max(d2["E"] @ t_on - d2["e"])
+                if v_out <= 1e-7 and v_on <= 1e-7:
+                    return S, d2
+        if infeasible == tries:
+            return "infeasible"
+        return None
+
+    def cover_facet(self, data, j, dup, fc, fr):
+        """Neighbours covering the facet j of region data (degenerate case)."""
+        E, e = data["E"], data["e"]
+        nrm, off = E[j], e[j]
+        others = np.ones(E.shape[0], bool)
+        others[dup] = False
+        Eo, eo = E[others], e[others]
+        p = self.p
+        stack = [(np.zeros((0, p)), np.zeros(0), fc, fr)]
+        found = []
+        pieces = 0
+        while stack:
+            pieces += 1
+            if pieces > 200:
+                self.n_unresolved += 1
+                break
+            XE, xe, c, r = stack.pop()
+            PEf = np.vstack([Eo, XE])
+            Pef = np.concatenate([eo, xe])
+            if c is None:
+                c, r = _lp.chebyshev(PEf, Pef, eq_row=nrm, eq_rhs=off)
+            if r <= self.tol_facet:
+                continue
+            res = self.neighbour_at(c, r, nrm)
+            if res == "infeasible":
+                # the facet lies on the boundary of the feasible parameter set
+                continue
+            if res is None:
+                self.n_unresolved += 1
+                continue
+            S, d2 = res
+            found.append(S)
+            E2, e2 = d2["E"], d2["e"]
+            par = np.abs(E2 @ nrm) > 1 - 1e-9
+            cand = np.flatnonzero(~par)
+            cutE, cute = [], []
+            for k in cand:
+                # does row k of the neighbour cut this piece of the facet?
+                if np.abs(E2[k]).sum() <= e2[k] + 1e-12:
+                    continue
+                _, val = _lp.lp_max(E2[k], PEf, Pef, eq_row=nrm, eq_rhs=off)
+                if val - e2[k] > 10 * self.tol_facet:
+                    XEn = np.vstack([XE] + cutE + [-E2[k][None, :]])
+                    xen = np.concatenate([xe] + cute + [np.array([-e2[k]])])
+                    stack.append((XEn, xen, None, None))
+                    cutE.append(E2[k][None, :])
+                    cute.append(np.array([e2[k]]))
+        return found
+
+    # ------------------------------------------------------------- output
+    def record(self, data, rows):
+        """Region in θ coordinates (primal and dual laws, non-redundant rows)."""
+        p = self.p
+        AS = data["AS"]
+        a = np.array(AS, dtype=np.intp)
+        Y = data["Y"]
+        Et = data["E"][rows]
+        et = data["e"][rows]
+        s, c = self.sth, self.cth
+        Eth = Et / s
+        eth = et + Eth @ c
+        Z = self.RinvMt[:, a] @ Y - self.Hq if a.size else -self.Hq
+        K = Z[:, :p] / s
+        k = Z[:, p] - K @ c
+        Lt = -(self.sig[a, None] * Y)
+        L = Lt[:, :p] / s
+        l = Lt[:, p] - L @ c
+        return (Eth, eth, K, k, L, l, tuple(int(self.kept[i]) for i in a), c + s * data["center"],
+                data["radius"])
+
+    # ------------------------------------------------------------ start
+    def initial_active_set(self):
+        """Optimal active set at an interior point of the feasible parameter set."""
+        p, n = self.p, self.n
+        mk = self.mk
+        if mk:
+            # max s  s.t.  M u - D t + s <= d0,  TE t + s <= Te,  s <= 1
+            nv = n + p + 1
+            rows = np.vstack([
+                np.hstack([self.M, -self.Dbar[:, :p], np.ones((mk, 1))]),
+                np.hstack([np.zeros((self.TE.shape[0], n)), self.TE, np.ones((self.TE.shape[0], 1))]),
+            ])
+            rhs = np.concatenate([self.Dbar[:, p], self.Te])
+            c = np.zeros(nv)
+            c[-1] = 1.0
+            ub = np.full(nv, np.inf)
+            ub[-1] = 1.0
+            x, st = _lp._highs_solve(-c, rows, rhs, ub=ub)
+            if st == "infeasible" or (st == "optimal" and x[-1] < -1e-9):
+                # the LP with a free margin s is always feasible unless Θ itself is empty
+                raise InfeasibleProblemError(
+                    "the QP is infeasible for every θ in the parameter box "
+                    f"(largest constraint margin {x[-1] if x is not None else float('nan'):.3e})")
+            t0 = x[n:n + p] if st == "optimal" else np.zeros(p)
+            smax = x[-1] if st == "optimal" else 0.0
+        else:
+            t0, smax = np.zeros(p), 1.0
+        pts = [t0]
+        if smax > 1e-9:
+            for k in range(30):
+                pts.append(t0 + 0.5 * smax * self.rng.uniform(-1, 1, p) / np.sqrt(p) * 10 ** (-k % 3))
+        pts += list(self.rng.uniform(-1, 1, (400, p)))
+        feasible_seen = False
+        for t in pts:
+            if np.any(self.TE @ t > self.Te):
+                continue
+            S = self.qp_active_set(t)
+            if S is None or S == "failed":
+                continue
+            feasible_seen = True
+            d = self.region(S)
+            if d is not None and np.max(d["E"] @ t - d["e"]) <= 1e-7:
+                return S
+        if not feasible_seen:
+            raise InfeasibleProblemError(
+                "the QP is infeasible for every θ tried in the parameter box "
+                f"(LP margin {smax:.3e}); the feasible parameter set is empty or lower-dimensional")
+        raise RuntimeError("could not find a full-dimensional critical region to start from; "
+                           "the feasible parameter set may be lower-dimensional")
+
+
+def _toggle(AS, i):
+    s = set(AS)
+    if i in s:
+        s.remove(i)
+    else:
+        s.add(i)
+    return tuple(sorted(s))
+
+
+def _unique_rows(X, tol):
+    """Indices of the first occurrence of each row of X (up to tol, inf-norm)."""
+    keep = []
+    for i in range(X.shape[0]):
+        if keep:
+            d = np.abs(X[keep] - X[i]).max(axis=1)
+            if d.min() <= tol:
+                continue
+        keep.append(i)
+    return np.array(keep, dtype=np.intp)
+
+
+def _dedupe_rows(E, e):
+    idx = _unique_rows(np.column_stack([E, e]), 1e-10)
+    return E[idx], e[idx]
+
+
+# --------------------------------------------------------------- parallel
+_WORKER = None
+
+
+def _worker_init(prob, regularize, min_radius, seed):
+    global _WORKER
+    _WORKER = _Explorer(prob, regularize, min_radius, seed)
+
+
+def _worker_expand(batch):
+    ex = _WORKER
+    l0, h0 = _lp.LPStats.daqp, _lp.LPStats.highs
+    out = [ex.expand(AS) for AS in batch]
+    return out, (_lp.LPStats.daqp - l0, _lp.LPStats.highs - h0, ex.n_fallback, ex.n_unresolved)
+
+
+def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | None = None,
+          progress: bool = False, workers: int = 1, regularize: float | None = None,
+          min_radius: float = 1e-8, seed: int = 0) -> MPQPSolution:
+    """Explicit solution of a strictly convex mpQP.
+
+    Parameters
+    ----------
+    prob : MPQP
+    max_regions : int, optional
+        Region budget; when reached the exploration stops with a warning and
+        ``sol.status == "max_regions"`` (the regions found so far are kept).
+    time_limit : float, optional
+        Seconds; when exceeded, stops likewise with ``sol.status == "time_limit"``.
+    progress : bool
+        Show a tqdm bar (regions, queue size, rate).
+    workers : int
+        Number of processes expanding regions (1 = in-process).
+    regularize : float, optional
+        Solve with ``H + regularize·max|H|·I`` (needed when H is only semidefinite).
+    min_radius : float
+        Regions whose Chebyshev radius in normalised parameters ``t ∈ [-1,1]^p``
+        is below this are treated as lower-dimensional.
+    seed : int
+        Seed for the random directions and facet points (results do not depend on it
+        beyond round-off).
+
+    Returns
+    -------
+    MPQPSolution
+
+    Raises
+    ------
+    NotPositiveDefiniteError
+        H is not positive definite and no ``regularize`` was given.
+    InfeasibleProblemError
+        The QP is infeasible for every θ in the box.
+    """
+    if not isinstance(prob, MPQP):
+        raise ValueError(f"prob must be an MPQP, got {type(prob).__name__}")
+    if max_regions is not None and (int(max_regions) != max_regions or max_regions < 1):
+        raise ValueError(f"max_regions must be a positive integer, got {max_regions!r}")
+    if time_limit is not None and not (time_limit > 0):
+        raise ValueError(f"time_limit must be positive seconds, got {time_limit!r}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if not (min_radius > 0):
+        raise ValueError(f"min_radius must be positive, got {min_radius!r}")
+    t_start = time.perf_counter()
+    ex = _Explorer(prob, regularize, min_radius, seed)
+    lp0 = (_lp.LPStats.daqp, _lp.LPStats.highs)
+    AS0 = ex.initial_active_set()
+    seen = {AS0}
+    queue = deque([AS0])
+    records = []
+    status = "complete"
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(desc=f"mpQP {prob.name or ''}".strip(), unit=" regions")
+    extra = [0, 0, 0, 0]
+
+    def budget_hit():
+        if max_regions is not None and len(records) >= max_regions:
+            return "max_regions"
+        if time_limit is not None and time.perf_counter() - t_start > time_limit:
+            return "time_limit"
+        return None
+
+    def absorb(rec, nbs):
+        records.append(rec)
+        for A2 in nbs:
+            if A2 not in seen:
+                seen.add(A2)
+                queue.append(A2)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(queue=len(queue), refresh=False)
+
+    if workers == 1:
+        while queue:
+            why = budget_hit()
+            if why:
+                status = why
+                break
+            rec, nbs = ex.expand(queue.popleft())
+            absorb(rec, nbs)
+        extra = [0, 0, ex.n_fallback, ex.n_unresolved]
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
+                                    initargs=(prob, regularize, min_radius, seed)) as pool:
+            pending = set()
+            while queue or pending:
+                why = budget_hit()
+                if why:
+                    status = why
+                    for fu in pending:
+                        fu.cancel()
+                    break
+                while queue and len(pending) < 4 * workers:
+                    bs = max(1, min(32, len(queue) // (2 * workers) or 1))
+                    batch = [queue.popleft() for _ in range(min(bs, len(queue)))]
+                    pending.add(pool.submit(_worker_expand, batch))
+                done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                for fu in done:
+                    out, cnt = fu.result()
+                    for i in range(4):
+                        extra[i] += cnt[i]
+                    for rec, nbs in out:
+                        absorb(rec, nbs)
+    if bar is not None:
+        bar.close()
+    if max_regions is not None and len(records) > max_regions:
+        records = records[:max_regions]
+    regions = tuple(CriticalRegion(E=r[0], e=r[1], K=r[2], k=r[3], L=r[4], l=r[5], active=r[6],
+                                   center=r[7], radius=r[8]) for r in records)
+    elapsed = time.perf_counter() - t_start
+    stats = dict(seconds=elapsed, regions=len(regions), queued=len(queue),
+                 lps_daqp=_lp.LPStats.daqp - lp0[0] + extra[0], lps_highs=_lp.LPStats.highs - lp0[1] + extra[1],
+                 qp_solves=ex.n_qp, degenerate_facets=extra[2], unresolved_facets=extra[3],
+                 zero_rows=ex.n_zero_rows, duplicate_rows=ex.n_duplicate_rows, workers=int(workers))
+    if status != "complete":
+        warnings.warn(f"mpQP exploration stopped early ({status}): {len(regions)} regions kept, "
+                      f"{len(queue)} optimal active sets still queued; the partition is partial",
+                      IncompleteSolutionWarning, stacklevel=2)
+    if stats["unresolved_facets"]:
+        warnings.warn(f"{stats['unresolved_facets']} facet pieces could not be resolved numerically; "
+                      f"the partition may have gaps there", RuntimeWarning, stacklevel=2)
+    return MPQPSolution(prob, regions, status, stats)

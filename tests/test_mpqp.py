@@ -1,0 +1,377 @@
+"""Tests of the exact mpQP solver (empc.mpqp).
+
+Every solved problem is checked with ``verify`` against Clarabel at 10⁴ random
+parameters unless stated otherwise: relative error ≤ 1e-6, no uncovered
+feasible sample, no overlap with different laws.
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from empc.mpqp import (MPQP, solve, verify, load_npz, MPQPSolution, InfeasibleProblemError,
+                       NotPositiveDefiniteError, IncompleteSolutionWarning)
+from empc.mpqp.problems import double_integrator, chain_of_masses, random_mpqp, nutrunner, DATA_DIR
+
+
+def check(prob, sol, n=10_000, domain="box", **kw):
+    rep = verify(prob, sol, n_samples=n, seed=1, domain=domain, **kw)
+    assert rep.n_feasible > 0
+    assert rep.max_rel_error <= 1e-6, rep
+    assert rep.n_uncovered == 0, rep
+    assert rep.n_overlap_conflicts == 0, rep
+    assert sol.complete and sol.status == "complete"
+    return rep
+
+
+def laws(sol):
+    """{active set: (K, k)} of a solution."""
+    return {r.active: (r.K, r.k) for r in sol.regions}
+
+
+# --------------------------------------------------------------- hand partitions
+def test_1d_box_constraint_by_hand():
+    # min ½z² − θz  s.t. −1 ≤ z ≤ 1, θ ∈ [−2, 2]:  z = clip(θ, −1, 1)
+    prob = MPQP([[1.0]], [0.0], [[-1.0]], [[1.0], [-1.0]], [1.0, 1.0], [[0.0], [0.0]], [-2.0], [2.0])
+    sol = solve(prob)
+    assert len(sol.regions) == 3
+    L = laws(sol)
+    assert set(L) == {(), (0,), (1,)}
+    np.testing.assert_allclose(L[()][0], [[1.0]], atol=1e-12)       # z = θ on [−1, 1]
+    np.testing.assert_allclose(L[()][1], [0.0], atol=1e-12)
+    np.testing.assert_allclose(L[(0,)][0], [[0.0]], atol=1e-12)     # z = 1 on [1, 2]
+    np.testing.assert_allclose(L[(0,)][1], [1.0], atol=1e-12)
+    np.testing.assert_allclose(L[(1,)][1], [-1.0], atol=1e-12)
+    reg = {r.active: r for r in sol.regions}
+    # dual law on (0,): λ = θ − 1 ;  on (1,): λ = −θ − 1
+    np.testing.assert_allclose(reg[(0,)].L, [[1.0]], atol=1e-12)
+    np.testing.assert_allclose(reg[(0,)].l, [-1.0], atol=1e-12)
+    np.testing.assert_allclose(reg[(1,)].L, [[-1.0]], atol=1e-12)
+    # region (0,) is exactly θ ∈ [1, 2]
+    r0 = reg[(0,)]
+    assert r0.contains([1.5]) and r0.contains([1.0 + 1e-10]) and not r0.contains([0.99])
+    assert r0.contains([2.0]) and not r0.contains([2.01])
+    for th, z in [(-1.7, -1.0), (-0.3, -0.3), (0.8, 0.8), (1.9, 1.0)]:
+        np.testing.assert_allclose(sol.evaluate([th]), [z], atol=1e-12)
+    check(prob, sol)
+
+
+def test_1d_infeasible_part_of_box_by_hand():
+    # min ½z²  s.t.  z ≥ θ, z ≤ 1,  θ ∈ [−2, 2]: z = max(θ, 0) for θ ≤ 1, infeasible for θ > 1
+    prob = MPQP([[1.0]], [0.0], [[0.0]], [[-1.0], [1.0]], [0.0, 1.0], [[-1.0], [0.0]], [-2.0], [2.0])
+    sol = solve(prob)
+    L = laws(sol)
+    assert set(L) == {(), (0,)}
+    np.testing.assert_allclose(L[(0,)][0], [[1.0]], atol=1e-12)
+    reg = {r.active: r for r in sol.regions}
+    np.testing.assert_allclose(reg[(0,)].L, [[1.0]], atol=1e-12)  # λ = θ
+    assert sol.locate([1.5]) == -1 and sol.evaluate([1.5]) is None
+    assert sol.locate([3.0]) == -1                                  # outside the box
+    np.testing.assert_allclose(sol.evaluate([0.7]), [0.7], atol=1e-12)
+    Z = sol.evaluate_batch(np.array([[-1.0], [0.5], [1.2]]))
+    np.testing.assert_allclose(Z[:2, 0], [0.0, 0.5], atol=1e-12)
+    assert np.isnan(Z[2, 0])
+    rep = check(prob, sol)
+    assert abs(rep.n_feasible / rep.n_samples - 0.75) < 0.02       # θ ∈ [−2, 1] is 3/4 of the box
+
+
+def test_2d_separable_by_hand():
+    # min ½‖z‖² − θᵀz s.t. z ≤ 1 : z = min(θ, 1), four regions
+    prob = MPQP(np.eye(2), np.zeros(2), -np.eye(2), np.eye(2), np.ones(2), np.zeros((2, 2)),
+                -2 * np.ones(2), 2 * np.ones(2))
+    sol = solve(prob)
+    L = laws(sol)
+    assert set(L) == {(), (0,), (1,), (0, 1)}
+    np.testing.assert_allclose(L[(0,)][0], [[0, 0], [0, 1]], atol=1e-12)
+    np.testing.assert_allclose(L[(0,)][1], [1, 0], atol=1e-12)
+    np.testing.assert_allclose(L[(0, 1)][0], np.zeros((2, 2)), atol=1e-12)
+    np.testing.assert_allclose(L[(0, 1)][1], [1, 1], atol=1e-12)
+    reg = {r.active: r for r in sol.regions}
+    np.testing.assert_allclose(reg[(0, 1)].L, np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(reg[(0, 1)].l, [-1, -1], atol=1e-12)
+    # each region is a box quarter: 1.5 is in (0,) iff θ1 ≥ 1 and θ2 ≤ 1
+    assert sol.regions[sol.locate([1.5, 0.0])].active == (0,)
+    assert sol.regions[sol.locate([1.5, 1.5])].active == (0, 1)
+    assert sol.regions[sol.locate([-1.0, 1.2])].active == (1,)
+    check(prob, sol)
+
+
+def test_2d_coupled_by_hand():
+    # min ½z² − (θ1+θ2) z  s.t. |z| ≤ 1 : z = clip(θ1 + θ2, −1, 1) — hyperplanes θ1+θ2 = ±1
+    prob = MPQP([[1.0]], [0.0], [[-1.0, -1.0]], [[1.0], [-1.0]], [1.0, 1.0], np.zeros((2, 2)),
+                -np.ones(2), np.ones(2))
+    sol = solve(prob)
+    reg = {r.active: r for r in sol.regions}
+    assert set(reg) == {(), (0,), (1,)}
+    np.testing.assert_allclose(reg[()].K, [[1, 1]], atol=1e-12)
+    E = reg[(0,)].E
+    # the only non-box facet of region (0,) is θ1 + θ2 ≥ 1
+    inner = [row / np.linalg.norm(row) for row in E if abs(abs(row[0]) - abs(row[1])) < 1e-12
+             and row[0] != 0]
+    assert len(inner) == 1
+    np.testing.assert_allclose(inner[0], -np.ones(2) / np.sqrt(2), atol=1e-12)
+    check(prob, sol)
+
+
+# ----------------------------------------------------------- double integrator
+@pytest.mark.parametrize("N, expected", [(2, 9), (5, 43), (10, None), (15, None)])
+def test_double_integrator(N, expected):
+    prob = double_integrator(N)
+    sol = solve(prob)
+    if expected is not None:
+        assert len(sol.regions) == expected      # PPOPT finds the same numbers
+    assert len(sol.regions) >= 9
+    # each active set once
+    assert len({r.active for r in sol.regions}) == len(sol.regions)
+    rep = check(prob, sol)
+    # unconstrained LQR law near the origin: the region of the empty active set contains 0
+    r0 = sol.regions[sol.locate([0.0, 0.0])]
+    assert r0.active == ()
+
+
+def test_chain_of_masses_small():
+    prob = chain_of_masses(2, 1, N=5)
+    sol = solve(prob)
+    check(prob, sol, n=10_000)
+
+
+# ------------------------------------------------------------------ degeneracy
+def test_primal_degenerate_licq_broken_corner():
+    # z1 ≤ 1, z2 ≤ 1 and the redundant z1 + z2 ≤ 2 through their corner: three
+    # constraints active at z = (1,1) in R² (LICQ broken); z = min(θ, 1)
+    A = np.array([[1.0, 0], [0, 1], [1, 1]])
+    prob = MPQP(np.eye(2), np.zeros(2), -np.eye(2), A, [1.0, 1, 2], np.zeros((3, 2)),
+                -3 * np.ones(2), 3 * np.ones(2))
+    sol = solve(prob)
+    rng = np.random.default_rng(3)
+    T = rng.uniform(-3, 3, (2000, 2))
+    np.testing.assert_allclose(sol.evaluate_batch(T), np.minimum(T, 1), atol=1e-10)
+    check(prob, sol)
+
+
+def test_primal_degenerate_mpqp_facets_through_one_point():
+    # Three constraints whose hyperplanes in θ all pass through θ = 0
+    H = np.eye(2)
+    A = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    B = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    prob = MPQP(H, np.array([-1.0, -1.0]), np.zeros((2, 2)), A, np.zeros(3), B, -np.ones(2), np.ones(2))
+    sol = solve(prob)
+    check(prob, sol)
+
+
+def test_duplicated_and_zero_rows():
+    base = random_mpqp(2, 4, 8, seed=5)
+    A = np.vstack([base.A, base.A[:3], np.zeros((3, 4))])
+    b = np.concatenate([base.b, base.b[:3], [1.0, 0.9, 5.0]])
+    # zero rows: 0 ≤ 1 − θ1 + 0.2θ2 (cuts the box), 0 ≤ 0.9 + θ2 (cuts), 0 ≤ 5 (void)
+    B = np.vstack([base.B, base.B[:3], [[-1.0, 0.2], [0.0, 1.0], [0.0, 0.0]]])
+    prob = MPQP(base.H, base.f, base.F, A, b, B, base.theta_min, base.theta_max)
+    sol = solve(prob)
+    assert sol.stats["zero_rows"] == 3 and sol.stats["duplicate_rows"] == 3
+    ref = solve(MPQP(base.H, base.f, base.F, A[:8], b[:8], B[:8], base.theta_min, base.theta_max))
+    # same partition restricted to the parameter constraints: every region law of sol is one of ref
+    refl = laws(ref)
+    for r in sol.regions:
+        assert r.active in refl
+        np.testing.assert_allclose(r.K, refl[r.active][0], atol=1e-9)
+    assert sol.locate([0.95, -0.95]) == -1 and sol.locate([0.0, 0.0]) >= 0
+    rep = check(prob, sol)
+    # the two zero rows remove the parts θ1 > 1 + 0.2θ2 and θ2 < −0.9 of the box
+    T = np.random.default_rng(1).uniform(-1, 1, (10_000, 2))
+    frac = np.mean((T[:, 0] <= 1 + 0.2 * T[:, 1]) & (T[:, 1] >= -0.9))
+    assert abs(rep.n_feasible / 10_000 - frac) < 1e-3
+
+
+def test_dual_degenerate_weakly_active():
+    # z2 ≤ 0 is active with λ ≡ 0 everywhere (weakly active); z1 ≤ θ2
+    prob = MPQP(np.eye(2), np.zeros(2), np.array([[-1.0, 0.0], [0.0, 0.0]]),
+                np.array([[0.0, 1.0], [1.0, 0.0]]), np.zeros(2), np.array([[0.0, 0.0], [0.0, 1.0]]),
+                -np.ones(2), np.ones(2))
+    sol = solve(prob)
+    T = np.random.default_rng(0).uniform(-1, 1, (3000, 2))
+    Z = sol.evaluate_batch(T)
+    np.testing.assert_allclose(Z[:, 0], np.minimum(T[:, 0], T[:, 1]), atol=1e-10)
+    np.testing.assert_allclose(Z[:, 1], 0.0, atol=1e-10)
+    check(prob, sol)
+
+
+def test_equality_as_two_inequalities_lower_dimensional_regions():
+    # z1 = 0.5 written as z1 ≤ 0.5, −z1 ≤ −0.5 (LICQ broken when both active,
+    # the region of {z1 ≤ .5} alone is lower-dimensional); |z2| ≤ 1
+    A = np.array([[1.0, 0], [-1, 0], [0, 1], [0, -1]])
+    prob = MPQP(np.eye(2), np.zeros(2), -np.eye(2), A, [0.5, -0.5, 1, 1], np.zeros((4, 2)),
+                -2 * np.ones(2), 2 * np.ones(2))
+    sol = solve(prob)
+    T = np.random.default_rng(0).uniform(-2, 2, (3000, 2))
+    Z = sol.evaluate_batch(T)
+    np.testing.assert_allclose(Z[:, 0], 0.5, atol=1e-10)
+    np.testing.assert_allclose(Z[:, 1], np.clip(T[:, 1], -1, 1), atol=1e-10)
+    check(prob, sol)
+
+
+@pytest.mark.parametrize("p, n, m, seed", [(2, 5, 10, 0), (3, 6, 15, 1), (4, 8, 20, 2), (2, 10, 30, 3)])
+def test_random(p, n, m, seed):
+    prob = random_mpqp(p, n, m, seed)
+    sol = solve(prob)
+    assert len(sol.regions) > 1
+    check(prob, sol)
+
+
+def test_badly_scaled_problem():
+    base = random_mpqp(3, 5, 12, seed=7)
+    sz = np.array([1e3, 1e-2, 1.0, 10.0, 1e-3])           # z = Sz ẑ
+    sth = np.array([1e4, 1e-3, 1.0])                     # θ = Sθ θ̂
+    H = base.H / np.outer(sz, sz)
+    F = (base.F / sz[:, None]) / sth[None, :]
+    f = base.f / sz
+    rs = np.logspace(-3, 3, 12)[:, None]                # row scaling of the constraints
+    A = rs * base.A / sz[None, :]
+    b = rs[:, 0] * base.b
+    B = rs * base.B / sth[None, :]
+    prob = MPQP(H, f, F, A, b, B, base.theta_min * sth, base.theta_max * sth)
+    sol = solve(prob)
+    ref = solve(base)
+    assert len(sol.regions) == len(ref.regions)
+    assert {r.active for r in sol.regions} == {r.active for r in ref.regions}
+    check(prob, sol)
+
+
+# ------------------------------------------------------------------- errors
+def test_semidefinite_H_error_and_regularisation():
+    H = np.array([[1.0, 0.0], [0.0, 0.0]])
+    prob = MPQP(H, np.zeros(2), -np.eye(2), np.vstack([np.eye(2), -np.eye(2)]), np.ones(4),
+                np.zeros((4, 2)), -2 * np.ones(2), 2 * np.ones(2))
+    with pytest.raises(NotPositiveDefiniteError, match="regularize"):
+        solve(prob)
+    sol = solve(prob, regularize=1e-8)
+    assert len(sol.regions) >= 3
+    check(prob, sol, regularize=1e-8)
+
+
+def test_infeasible_everywhere_error():
+    prob = MPQP([[1.0]], [0.0], [[0.0]], [[1.0], [-1.0]], [-1.0, -1.0], [[0.1], [0.1]], [-1.0], [1.0])
+    with pytest.raises(InfeasibleProblemError, match="infeasible"):
+        solve(prob)
+    prob0 = MPQP([[1.0]], [0.0], [[0.0]], [[0.0]], [-1.0], [[0.0]], [-1.0], [1.0])
+    with pytest.raises(InfeasibleProblemError, match="row 0"):
+        solve(prob0)
+
+
+@pytest.mark.parametrize("field, value, msg", [
+    ("H", np.array([[1.0, 2.0], [0.0, 1.0]]), "symmetric"),
+    ("H", np.array([[1.0, np.nan], [np.nan, 1.0]]), "finite"),
+    ("f", np.zeros(3), "f must have shape"),
+    ("F", np.zeros((2, 3)), "F must have shape"),
+    ("b", np.zeros(3), "b must have shape"),
+    ("B", np.zeros((3, 2)), "B must have shape"),
+    ("theta_max", np.array([1.0, -5.0]), "theta_max must exceed theta_min"),
+])
+def test_bad_input_names_field(field, value, msg):
+    args = dict(H=np.eye(2), f=np.zeros(2), F=np.zeros((2, 2)), A=np.eye(2), b=np.ones(2),
+                B=np.zeros((2, 2)), theta_min=-np.ones(2), theta_max=np.ones(2))
+    args[field] = value
+    with pytest.raises(ValueError, match=msg):
+        MPQP(**args)
+
+
+def test_bad_options():
+    prob = double_integrator(2)
+    with pytest.raises(ValueError, match="max_regions"):
+        solve(prob, max_regions=0)
+    with pytest.raises(ValueError, match="time_limit"):
+        solve(prob, time_limit=-1)
+    with pytest.raises(ValueError, match="workers"):
+        solve(prob, workers=0)
+
+
+# ------------------------------------------------------------ budget / time
+def test_region_budget_partial_result():
+    prob = double_integrator(10)
+    with pytest.warns(IncompleteSolutionWarning, match="max_regions"):
+        sol = solve(prob, max_regions=7)
+    assert len(sol.regions) == 7 and not sol.complete and sol.status == "max_regions"
+    full = solve(prob)
+    fl = laws(full)
+    for r in sol.regions:                       # the partial regions are true regions
+        np.testing.assert_allclose(r.K, fl[r.active][0], atol=1e-9)
+    rep = verify(prob, sol, n_samples=2000)
+    assert rep.max_rel_error <= 1e-6 and rep.n_uncovered > 0
+
+
+def test_time_limit_partial_result():
+    prob = double_integrator(15)
+    with pytest.warns(IncompleteSolutionWarning, match="time_limit"):
+        sol = solve(prob, time_limit=0.05)
+    assert sol.status == "time_limit" and not sol.complete
+    assert 1 <= len(sol.regions) < len(solve(prob).regions)
+
+
+# ----------------------------------------------------------- parallel, io
+def test_parallel_matches_serial():
+    prob = double_integrator(10)
+    s1 = solve(prob)
+    s2 = solve(prob, workers=2)
+    assert {r.active for r in s1.regions} == {r.active for r in s2.regions}
+
+
+def test_serialisation_roundtrip(tmp_path):
+    prob = random_mpqp(3, 5, 12, seed=4)
+    sol = solve(prob)
+    path = tmp_path / "sol.npz"
+    sol.to_npz(path)
+    back = MPQPSolution.from_npz(path)
+    assert len(back.regions) == len(sol.regions) and back.status == "complete"
+    T = np.random.default_rng(0).uniform(-1, 1, (500, 3))
+    np.testing.assert_array_equal(back.evaluate_batch(T), sol.evaluate_batch(T))
+    for a, b in zip(sol.regions, back.regions):
+        assert a.active == b.active
+        np.testing.assert_array_equal(a.L, b.L)
+
+
+def test_against_cvxpy_spot_check():
+    import cvxpy as cp
+    prob = chain_of_masses(2, 2, N=5)
+    sol = solve(prob)
+    z = cp.Variable(prob.n)
+    th = cp.Parameter(prob.p)
+    qp = cp.Problem(cp.Minimize(0.5 * cp.quad_form(z, cp.psd_wrap(prob.H)) + (prob.f + prob.F @ th) @ z),
+                    [prob.A @ z <= prob.b + prob.B @ th])
+    rng = np.random.default_rng(2)
+    checked = 0
+    for _ in range(40):
+        th.value = rng.uniform(prob.theta_min, prob.theta_max)
+        qp.solve(solver=cp.CLARABEL)
+        ze = sol.evaluate(th.value)
+        if qp.status == "optimal":
+            assert ze is not None
+            np.testing.assert_allclose(ze, z.value, atol=1e-5)
+            checked += 1
+        else:
+            assert ze is None
+    assert checked >= 10
+
+
+def test_dual_law_satisfies_kkt():
+    prob = double_integrator(5)
+    sol = solve(prob)
+    for r in sol.regions:
+        th = r.center
+        z = r.z(th)
+        lam = r.dual(th)
+        a = list(r.active)
+        grad = prob.H @ z + prob.f + prob.F @ th + prob.A[a].T @ lam
+        assert np.abs(grad).max() <= 1e-9 * (1 + np.abs(prob.F).max())
+        assert np.all(lam >= -1e-9)
+        np.testing.assert_allclose(prob.A[a] @ z, prob.b[a] + prob.B[a] @ th, atol=1e-9)
+
+
+# ------------------------------------------------------------------ nutrunner
+def test_nutrunner_hp60():
+    prob = load_npz(DATA_DIR / "nutrunner_tightening_hp60_hc2_mpqp.npz")
+    assert (prob.p, prob.n, prob.m) == (9, 3, 29)
+    sol = solve(prob)
+    assert sol.stats["zero_rows"] == 4
+    assert 115 <= len(sol.regions) <= 130
+    rep = check(prob, sol, n=10_000, domain="feasible")
+    assert rep.n_feasible >= 200
