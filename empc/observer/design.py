@@ -383,6 +383,9 @@ def design_observer(name: str, modes: Sequence[ModeSpec], measurement: Measureme
         C = _finite(ms.C, (ny, n), f"{where}.C")
         D = _finite(ms.D, (ny, m), f"{where}.D")
         c = None if ms.c is None else _finite(ms.c, (n,), f"{where}.c")
+        if d == 0 and np.any(D != 0):
+            raise ValueError(f"{where}.D: must be 0 without a measurement delay (u_k is not known "
+                             f"when y_k is read), got {D.tolist()!r}")
         Qw = np.array(ms.Qw, dtype=float)
         if Qw.ndim == 1:
             Qw = np.diag(Qw)

@@ -261,7 +261,7 @@ class FixedObserver:
     def measure(self, y) -> tuple[np.ndarray, np.ndarray, int]:
         """Convert float32 readings to Q31 (``Y``, ``valid``, status) as the C does."""
         y32 = np.asarray(y, np.float32).astype(np.float64)
-        valid, st = measurement_validity(self.design, y32)
+        valid, st = measurement_validity(self.design, y32, True)
         Y = np.zeros(self.design.ny, np.int64)
         Y[valid] = round_half_away(y32[valid] * np.exp2(31 - np.array(self.tab.y_exp, float)[valid])
                                    ).astype(np.int64)

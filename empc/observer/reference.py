@@ -35,18 +35,22 @@ STATUS = {
 }
 
 
-def measurement_validity(design: ObserverDesign, y) -> tuple[np.ndarray, int]:
+def measurement_validity(design: ObserverDesign, y, f32: bool = False) -> tuple[np.ndarray, int]:
     """Per-channel validity of a reading and the status bits it raises.
 
     A channel is valid when it is finite and ``lo ≤ y ≤ hi``. Returns ``(valid, status)``.
+    With ``f32`` the bounds are rounded to float32 first, as in the C tables.
     """
     y = np.asarray(y, dtype=np.float64).ravel()
     if y.size != design.ny:
         raise ValueError(f"y: expected {design.ny} channels, got {y.size}")
     ms = design.measurement
+    lo, hi = np.array(ms.lo), np.array(ms.hi)
+    if f32:
+        lo, hi = lo.astype(np.float32).astype(np.float64), hi.astype(np.float32).astype(np.float64)
     finite = np.isfinite(y)
     with np.errstate(invalid="ignore"):
-        inr = (y >= np.array(ms.lo)) & (y <= np.array(ms.hi))
+        inr = (y >= lo) & (y <= hi)
     valid = finite & inr
     st = 0
     if not finite.all():
@@ -58,6 +62,26 @@ def measurement_validity(design: ObserverDesign, y) -> tuple[np.ndarray, int]:
     return valid, st
 
 
+def _mv(A: np.ndarray, x: np.ndarray, B: np.ndarray | None = None, u: np.ndarray | None = None,
+        c: np.ndarray | None = None) -> np.ndarray:
+    """``A x + B u + c`` accumulated column by column in the array dtype.
+
+    The order (``A`` columns, then ``B`` columns, then ``c``; one rounding per product and per
+    sum) is the order of ``matvec_f32`` in ``c_runtime/empc_observer.c``, so with float32 the
+    result is bit-identical to the C compiled without floating-point contraction.
+    """
+    dt = A.dtype.type
+    acc = np.zeros(A.shape[0], A.dtype)
+    for j in range(A.shape[1]):
+        acc = acc + A[:, j] * dt(x[j])
+    if B is not None:
+        for j in range(B.shape[1]):
+            acc = acc + B[:, j] * dt(u[j])
+    if c is not None:
+        acc = acc + c
+    return acc
+
+
 class FloatObserver:
     """Runtime of an :class:`ObserverDesign` in floating point.
 
@@ -65,8 +89,8 @@ class FloatObserver:
     ----------
     design : ObserverDesign
     dtype : numpy dtype
-        ``np.float64`` (the reference) or ``np.float32`` (mirrors the C float variant: every
-        matrix and vector is float32 and each product is rounded to float32).
+        ``np.float64`` (the reference) or ``np.float32`` (mirrors the C float variant
+        bit-exactly: float32 tables, the C summation order, one rounding per operation).
     mode : str
         Initial mode.
     """
@@ -103,22 +127,28 @@ class FloatObserver:
     def step(self, y) -> np.ndarray:
         """Correct the delayed filter with the reading ``y`` and return the current estimate."""
         d = self.design
-        valid, st = measurement_validity(d, y)
+        f = self.dtype.type
+        valid, st = measurement_validity(d, np.asarray(y, self.dtype), self.dtype == np.float32)
         M = self._m[self.mode_delayed]
-        u0 = self.ubuf[0] if d.d else np.zeros(d.m, self.dtype)
-        yv = np.where(valid, np.asarray(y, np.float64), 0.0).astype(self.dtype)
-        nu = yv - (M["C"] @ self.xp + M["D"] @ u0) - self.e
-        nu = np.where(valid, nu, 0).astype(self.dtype)
-        self.xc = (self.xp + M["L"] @ nu).astype(self.dtype)
+        if d.d:
+            yh = _mv(M["C"], self.xp, M["D"], self.ubuf[0])
+        else:
+            yh = _mv(M["C"], self.xp)
+        yv = np.where(valid, np.asarray(y, self.dtype), 0).astype(self.dtype)
+        nu = np.where(valid, (yv - yh) - self.e, f(0)).astype(self.dtype)
+        if valid.any():
+            self.xc = self.xp + _mv(M["L"], nu)
+        else:
+            self.xc = self.xp.copy()
         x, q = self.xc, self.mode_delayed
         e_now = self.e.copy()
         for j in range(d.d):
             M = self._m[q]
-            x = (M["Phi"] @ x + M["Gamma"] @ self.ubuf[j] + M["gamma"]).astype(self.dtype)
+            x = _mv(M["Phi"], x, M["Gamma"], self.ubuf[j], M["gamma"])
             if self.tags[j] >= 0:
                 rs = self._r[self.tags[j]]
-                e_now = (e_now + (rs["E"] @ x + rs["s"])).astype(self.dtype)
-                x = (rs["R"] @ x + rs["r"]).astype(self.dtype)
+                e_now = e_now + _mv(rs["E"], x, c=rs["s"])
+                x = _mv(rs["R"], x, c=rs["r"])
                 q = d.resets[self.tags[j]].target
         self.e_now = e_now
         self.status = st
@@ -138,23 +168,24 @@ class FloatObserver:
                              f"the observer is in {d.modes[self.mode].name!r}")
         R = self._r[k]
         xhat = np.asarray(xhat, self.dtype)
-        out = (R["R"] @ xhat + R["r"]).astype(self.dtype)
-        self.e_now = (self.e_now + (R["E"] @ xhat + R["s"])).astype(self.dtype)
+        out = _mv(R["R"], xhat, c=R["r"])
+        self.e_now = self.e_now + _mv(R["E"], xhat, c=R["s"])
         if d.d:
             if self.tags[-1] >= 0:
                 raise ValueError(f"reset: {name!r}: a reset is already pending at this sample")
             self.tags[-1] = k
         else:
-            self._apply_delayed(k, self.xc)
+            self.e = self.e_now.copy()
+            self.mode_delayed = rs.target
             self.xc = out.copy()
         self.mode = rs.target
         return out
 
     def _apply_delayed(self, k: int, x: np.ndarray) -> np.ndarray:
         R = self._r[k]
-        self.e = (self.e + (R["E"] @ x + R["s"])).astype(self.dtype)
+        self.e = self.e + _mv(R["E"], x, c=R["s"])
         self.mode_delayed = self.design.resets[k].target
-        return (R["R"] @ x + R["r"]).astype(self.dtype)
+        return _mv(R["R"], x, c=R["r"])
 
     def input(self, u) -> None:
         """Record the applied input ``u_k`` and propagate the delayed filter one sample."""
@@ -162,9 +193,12 @@ class FloatObserver:
         u = np.asarray(u, self.dtype).ravel()
         if u.shape != (d.m,):
             raise ValueError(f"u: expected {d.m} values, got {u.shape}")
+        if not np.all(np.isfinite(u)):   # as the C: a non-finite input is recorded as 0
+            u = np.where(np.isfinite(u), u, 0).astype(self.dtype)
+            self.status |= STATUS["BAD_ARG"]
         M = self._m[self.mode_delayed]
         u0 = self.ubuf[0] if d.d else u
-        xp = (M["Phi"] @ self.xc + M["Gamma"] @ u0 + M["gamma"]).astype(self.dtype)
+        xp = _mv(M["Phi"], self.xc, M["Gamma"], u0, M["gamma"])
         if d.d:
             if self.tags[0] >= 0:
                 xp = self._apply_delayed(self.tags[0], xp)

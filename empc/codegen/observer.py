@@ -1,0 +1,171 @@
+"""Render an :class:`~empc.observer.design.ObserverDesign` into C (tables + thin glue).
+
+Output files (for observer name ``obs``):
+
+* ``obs.h`` — sizes, mode/reset indices, the caller-owned state structs
+  ``obs_q31_state_t`` / ``obs_f32_state_t`` and the API
+  ``obs_init_{q31,f32}``, ``obs_step_*``, ``obs_reset_*``, ``obs_input_*``, ``obs_offset_*``,
+  ``obs_mode_*``;
+* ``obs.c`` — the ``static const`` tables (fixed-width types) and the glue calling
+  ``c_runtime/empc_observer.c``;
+* the runtime files ``empc_types.h``, ``empc_fixed.{h,c}``, ``empc_observer.{h,c}``, copied
+  verbatim.
+
+Every decision (Q-formats, shifts, layout) is made in Python; the templates only print.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..observer.design import ObserverDesign
+from ..observer.fixed import AffineQ31, FixedTables, quantise_design
+from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
+
+__all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
+
+RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_observer.c")
+
+
+def mem_len(design: ObserverDesign) -> int:
+    """Length of the runtime memory array (``empc_obs_mem_len``)."""
+    return 4 * design.nx_max + design.d * design.m + 4 * design.ny
+
+
+def off_now(design: ObserverDesign) -> int:
+    """Index of ``e_now`` in the memory array (``empc_obs_off_now``)."""
+    return 2 * design.nx_max + design.d * design.m + design.ny
+
+
+def _check_sizes(design: ObserverDesign) -> None:
+    if design.ny > 255 or design.m > 255 or design.nx_max > 255:
+        raise ValueError(f"design: sizes must fit uint8 (ny={design.ny}, nu={design.m}, nx={design.nx_max})")
+    if len(design.modes) > 255 or len(design.resets) > 127:
+        raise ValueError(f"design: at most 255 modes and 127 resets, got {len(design.modes)}/{len(design.resets)}")
+    if mem_len(design) > 65535:
+        raise ValueError(f"design: memory length {mem_len(design)} exceeds uint16")
+
+
+def _affine(prefix: str, op: AffineQ31, arrays: list) -> dict:
+    coef = f"{prefix}_coef"
+    rsh = f"{prefix}_rsh"
+    arrays.append(dict(ctype="q31_t", name=coef, values=[int(v) for v in op.F.ravel()], fmt="i32"))
+    arrays.append(dict(ctype="uint8_t", name=rsh, values=[int(v) for v in op.rsh], fmt="i32"))
+    bias = "0"
+    if np.any(op.B != 0):
+        bias = f"{prefix}_bias"
+        arrays.append(dict(ctype="q63_t", name=bias, values=[int(v) for v in op.B], fmt="i64"))
+    return dict(n_out=op.F.shape[0], n_in=op.F.shape[1], coef=coef, bias=bias, rsh=rsh)
+
+
+def _context(design: ObserverDesign, tab: FixedTables) -> dict:
+    name = c_ident(design.name, "name")
+    _check_sizes(design)
+    ms = design.measurement
+    arrays: list[dict] = []
+    farrays: list[dict] = []
+    P = name
+    arrays += [
+        dict(ctype="int8_t", name=f"{P}_y_exp", values=list(tab.y_exp), fmt="i32"),
+        dict(ctype="float", name=f"{P}_y_scale", values=[2.0 ** (31 - e) for e in tab.y_exp], fmt="f32"),
+        dict(ctype="float", name=f"{P}_y_lo", values=list(ms.lo), fmt="f32"),
+        dict(ctype="float", name=f"{P}_y_hi", values=list(ms.hi), fmt="f32"),
+        dict(ctype="int8_t", name=f"{P}_u_exp", values=list(tab.u_exp), fmt="i32"),
+    ]
+    qmodes, fmodes = [], []
+    for k, (md, fm) in enumerate(zip(design.modes, tab.modes)):
+        pre = f"{P}_m{k}"
+        arrays.append(dict(ctype="int8_t", name=f"{pre}_x_exp", values=list(fm.x_exp), fmt="i32"))
+        qmodes.append(dict(nx=md.n, x_exp=f"{pre}_x_exp", comment=md.name,
+                           out=_affine(f"{pre}_out", fm.out, arrays),
+                           gain=_affine(f"{pre}_gain", fm.gain, arrays),
+                           step=_affine(f"{pre}_step", fm.step, arrays)))
+        fm_ = dict(nx=md.n, comment=md.name)
+        for fld, mat in (("Phi", md.Phi), ("Gamma", md.Gamma), ("gamma", md.gamma), ("C", md.C),
+                         ("D", md.D), ("L", md.L)):
+            nm = f"{pre}_{fld}_f32"
+            farrays.append(dict(ctype="float", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
+            fm_[fld] = nm
+        fmodes.append(fm_)
+    qresets, fresets = [], []
+    for k, (rs, fr) in enumerate(zip(design.resets, tab.resets)):
+        pre = f"{P}_r{k}"
+        qresets.append(dict(source=rs.source, target=rs.target, comment=rs.name,
+                            map=_affine(f"{pre}_map", fr.map, arrays),
+                            offset=_affine(f"{pre}_offset", fr.offset, arrays)))
+        fr_ = dict(source=rs.source, target=rs.target, comment=rs.name)
+        for fld, mat in (("R", rs.R), ("r", rs.r), ("E", rs.E), ("s", rs.s)):
+            nm = f"{pre}_{fld}_f32"
+            farrays.append(dict(ctype="float", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
+            fr_[fld] = nm
+        fresets.append(fr_)
+    fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "f32": c_float32}
+    for a in arrays + farrays:
+        vals = [fmt[a["fmt"]](v) for v in a["values"]] or ["0"]  # C forbids empty arrays
+        a["n"] = len(vals)
+        a["lines"] = [", ".join(vals[i:i + 6]) for i in range(0, len(vals), 6)]
+    return dict(
+        banner=banner(design.inputs), name=name, NAME=name.upper(),
+        ny=design.ny, nu=design.m, delay=design.d, nx_max=design.nx_max,
+        n_modes=len(design.modes), n_resets=len(design.resets), mem_len=mem_len(design),
+        off_now=off_now(design),
+        modes=[md.name for md in design.modes], resets=[rs.name for rs in design.resets],
+        nx=[md.n for md in design.modes],
+        arrays=arrays, farrays=farrays, qmodes=qmodes, fmodes=fmodes, qresets=qresets,
+        fresets=fresets, channels=list(ms.names),
+    )
+
+
+def render_observer(design: ObserverDesign, tables: FixedTables | None = None,
+                    with_runtime: bool = True) -> dict[str, str]:
+    """Render the observer; returns ``{file name: text}`` (deterministic)."""
+    tab = tables if tables is not None else quantise_design(design)
+    ctx = _context(design, tab)
+    env = environment()
+    for n in ctx["modes"] + ctx["resets"]:
+        c_ident(n, "mode/reset name")
+    files = {
+        f"{ctx['name']}.h": env.get_template("observer.h.j2").render(**ctx),
+        f"{ctx['name']}.c": env.get_template("observer.c.j2").render(**ctx),
+    }
+    if with_runtime:
+        files.update(runtime_sources(RUNTIME_FILES))
+    return files
+
+
+def generate_observer(design: ObserverDesign, out_dir: str | os.PathLike,
+                      tables: FixedTables | None = None) -> Path:
+    """Render and write the observer (and the runtime) into ``out_dir`` atomically."""
+    return write_directory(out_dir, render_observer(design, tables))
+
+
+def observer_cdef(design: ObserverDesign) -> str:
+    """cffi ``cdef`` text for the generated API (no ``#include``/``#ifdef``)."""
+    n = c_ident(design.name, "name")
+    N = n.upper()
+    lines = [
+        "typedef uint32_t empc_status_t;",
+        "typedef int32_t q31_t;",
+        f"typedef struct {{ ...; }} {n}_q31_state_t;",
+        f"typedef struct {{ ...; }} {n}_f32_state_t;",
+        f"#define {N}_NY {design.ny}",
+        f"#define {N}_NU {design.m}",
+        f"#define {N}_NX_MAX {design.nx_max}",
+        f"#define {N}_DELAY {design.d}",
+        f"#define {N}_MEM_LEN {mem_len(design)}",
+    ]
+    for v in ("q31", "f32"):
+        T = "q31_t" if v == "q31" else "float"
+        lines += [
+            f"empc_status_t {n}_init_{v}({n}_{v}_state_t *s, uint8_t mode);",
+            f"empc_status_t {n}_step_{v}({n}_{v}_state_t *s, const float *y, {T} *xhat);",
+            f"empc_status_t {n}_reset_{v}({n}_{v}_state_t *s, uint8_t reset, {T} *xhat);",
+            f"empc_status_t {n}_input_{v}({n}_{v}_state_t *s, const {T} *u);",
+            f"void {n}_offset_{v}(const {n}_{v}_state_t *s, {T} *e_now);",
+            f"uint8_t {n}_mode_{v}(const {n}_{v}_state_t *s);",
+            f"empc_status_t {n}_status_{v}(const {n}_{v}_state_t *s);",
+        ]
+    return "\n".join(lines) + "\n"
