@@ -71,11 +71,17 @@ class CObserverLib:
 
 
 def build_c_observer(design: ObserverDesign, workdir: str | os.PathLike,
-                     extra_compile_args: tuple[str, ...] = ("-O2", "-ffp-contract=off")) -> CObserverLib:
+                     extra_compile_args: tuple[str, ...] = ("-O2", "-ffp-contract=off"),
+                     sanitize: bool = False) -> CObserverLib:
     """Generate, strictly compile and load the observer as a fresh cffi module.
 
     ``workdir`` must be a directory owned by the caller (e.g. a pytest ``tmp_path``); the
-    output goes into a new uniquely named sub-directory.
+    output goes into a new uniquely named sub-directory. ``-ffp-contract=off`` keeps the
+    float32 variant bit-identical to the Python float32 model (no fused multiply-add).
+    With ``sanitize`` the module is built with ``-fsanitize=undefined
+    -fsanitize-undefined-trap-on-error`` (and, always, ``-fno-wrapv``, since Python's CFLAGS
+    define signed overflow): any undefined behaviour (signed overflow, bad shifts,
+    misaligned access) kills the process with SIGILL instead of passing silently.
     """
     import cffi
 
@@ -88,9 +94,12 @@ def build_c_observer(design: ObserverDesign, workdir: str | os.PathLike,
     ffi = cffi.FFI()
     ffi.cdef(observer_cdef(design) + RUNTIME_CDEF)
     modname = f"_empc_obs_{design.name}_{tag}"
+    # Python's own CFLAGS carry -fwrapv (signed overflow defined); the embedded target has no
+    # such flag, so it is switched off here, and the sanitizer traps (SIGILL) on any UB.
+    san = ["-fsanitize=undefined", "-fsanitize-undefined-trap-on-error"] if sanitize else []
     ffi.set_source(modname, f'#include "{design.name}.h"\n#include "empc_fixed.h"\n',
                    sources=[str(p) for p in c_files], include_dirs=[str(out)],
-                   extra_compile_args=["-std=c99", *extra_compile_args])
+                   extra_compile_args=["-std=c99", "-fno-wrapv", *extra_compile_args, *san])
     path = ffi.compile(tmpdir=str(root / "cffi"), verbose=False)
     spec = importlib.util.spec_from_file_location(modname, path)
     mod = importlib.util.module_from_spec(spec)

@@ -68,12 +68,20 @@ def round_half_away(v) -> np.ndarray:
 
 
 def rshift_round(acc, k) -> np.ndarray:
-    """``rnd(acc · 2^-k)`` for int64 ``acc`` and ``0 ≤ k ≤ 62``, half away from zero."""
+    """``rnd(acc · 2^-k)`` for int64 ``acc`` and ``0 ≤ k ≤ 62``, half away from zero.
+
+    Computed as ``C`` does: on the unsigned magnitude ``m``,
+    ``(m >> k) + ((m >> (k-1)) & 1)`` (which is ``floor((m + 2^(k-1)) / 2^k)`` without
+    overflow), clamped to ``2^63 − 1``, then the sign is put back.
+    """
     acc = np.asarray(acc, dtype=np.int64)
-    k = np.asarray(k, dtype=np.int64)
-    mag = np.abs(acc)
-    half = np.where(k > 0, np.left_shift(np.int64(1), np.maximum(k - 1, 0)), 0)
-    r = np.right_shift(mag + half, k)
+    k = np.minimum(np.asarray(k, dtype=np.uint64), np.uint64(62))
+    with np.errstate(over="ignore"):
+        u = acc.astype(np.uint64)
+        mag = np.where(acc < 0, np.uint64(0) - u, u)
+    km1 = np.maximum(k, np.uint64(1)) - np.uint64(1)
+    r = np.where(k > 0, (mag >> k) + ((mag >> km1) & np.uint64(1)), mag)
+    r = np.minimum(r, np.uint64(2 ** 63 - 1)).astype(np.int64)
     return np.where(acc < 0, -r, r)
 
 

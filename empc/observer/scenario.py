@@ -9,8 +9,8 @@ profile (the observer must not depend on a controller that does not exist yet):
   while the measured speed is positive;
 * hold: a speed-dependent brake ``u = clip(−K_hold ω_meas, ±i_max)``.
 
-A drive named ``"twostep"`` uses :class:`empc.baselines.TwoStep` instead, once that module
-exists (it is written by another engineer); until then asking for it raises ``ValueError``.
+A drive named ``"twostep"`` uses :class:`empc.baselines.TwoStep` (model doc §6.4) instead;
+if that module is missing, asking for it raises ``ValueError``.
 
 A small supervisor switches the observer's mode from the *estimate*: ``snug`` when
 ``θ̂ ≥ θ_snug``, ``stop`` when ``θ̂̇ ≤ 0`` and ``T̂_t < k_j θ̂`` (the physical stick guard),
@@ -78,6 +78,9 @@ def _make_drive(kind: str, p: ParameterTable, **kw):
         def drive(sample: Sample, _c=ctrl) -> float:
             return float(np.atleast_1d(_c.step(sample))[0])
         drive.reset = ctrl.reset  # type: ignore[attr-defined]
+        # The two-step strategy stops the joint between its steps; the observer's T→S switch
+        # (one way: the controller phases never go back to T) waits for the final stop.
+        drive.allow_stop = lambda _c=ctrl: _c.phase in ("hold", "release", "done")  # type: ignore[attr-defined]
         return drive
     raise ValueError(f"drive: unknown drive {kind!r}; choose 'script' or 'twostep'")
 
@@ -156,7 +159,7 @@ class ObserverHarness:
             xhat = self.obs.reset(f"snug_{op}", xhat)
             done.append(f"snug_{op}")
             self.t_snug = t
-        elif phase == "T":
+        elif phase == "T" and getattr(self.drive, "allow_stop", lambda: True)():
             T_hat = float(self.design.modes[self.obs.mode].C[2] @ xhat)
             if xhat[4] <= 0.0 and T_hat < v.k_j * xhat[3]:
                 xhat = self.obs.reset(f"stop_{op}", xhat)
