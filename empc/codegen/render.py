@@ -45,9 +45,9 @@ def c_float32(v) -> str:
     x = float(v)
     if not math.isfinite(x):
         raise ValueError(f"c_float32: value must be finite, got {v!r}")
-    f = np.float32(x)
-    if not np.isfinite(f):
+    if abs(x) > float(np.finfo(np.float32).max):
         raise ValueError(f"c_float32: {v!r} overflows float32")
+    f = np.float32(x)
     s = "%.9g" % float(f)
     if "e" not in s and "." not in s:
         s += ".0"
