@@ -75,9 +75,15 @@ def _certify(c, A, bu, bl, x, lam):
     duality gap is below 1e-10 (relative).
     """
     lam = np.asarray(lam)
+    sc = 1.0 + np.abs(c).max()
+    # quick certificate with DAQP's own multipliers
+    if np.abs(c + A.T @ lam).max() <= 1e-10 * sc and np.all(A @ x - bu <= 1e-10 * (1 + np.abs(bu).max())):
+        rhs = np.where(lam >= 0, bu, bl)
+        used = lam != 0
+        if abs(c @ x + lam[used] @ rhs[used]) <= 1e-10 * (sc + abs(c @ x)):
+            return True, x
     lmax = np.abs(lam).max() if lam.size else 0.0
     act = np.flatnonzero(np.abs(lam) > 1e-12 * max(lmax, 1.0))
-    sc = 1.0 + np.abs(c).max()
     if act.size == 0:
         return bool(np.abs(c).max() <= 1e-12), x
     Aa = A[act]

@@ -77,6 +77,7 @@ class _Explorer:
         self.min_radius = float(min_radius)
         self.tol_facet = 0.1 * self.min_radius
         self.tol_in = 1e-9
+        self.qhull_max_p = 6
 
         H = np.array(prob.H, float)
         hs = max(np.abs(np.diag(H)).max(), np.abs(H).max(), 1e-300)
@@ -244,18 +245,43 @@ class _Explorer:
         # cheap filter: rows implied by the box
         cand = np.abs(E).sum(axis=1) > e + 1e-12
         cand[-2 * p:] = True
-        # ray shooting from the Chebyshev centre: first row hit is a facet
-        ndir = 8 * p + 8
+        # ray shooting from the Chebyshev centre: the first row a ray hits is a facet
+        ndir = 24 * p + 32
         Dd = self.rng.standard_normal((ndir, p))
         Dd = np.vstack([Dd / np.linalg.norm(Dd, axis=1, keepdims=True), np.eye(p), -np.eye(p)])
         ED = E @ Dd.T                                  # (rows, dirs)
         with np.errstate(divide="ignore", invalid="ignore"):
             T = np.where(ED > 1e-14, slack[:, None] / ED, np.inf)
         hitrows = np.unique(np.argmin(T, axis=0))
-        facet_rows = {}
         is_hit = np.zeros(nrow, bool)
         is_hit[hitrows] = True
+        rest = cand & ~is_hit
+        if rest.any() and 2 <= p <= self.qhull_max_p:
+            red, vert, V = self._qhull_redundant(E, slack, data["radius"], rest, data["center"])
+            if V is not None:
+                data["vertices"] = V
+            rest &= ~red
+            # a polar hull vertex is a facet; treating one wrongly as a facet only
+            # costs a facet-ball LP later, so no LP is spent to confirm it here
+            is_hit |= vert & rest
+            rest &= ~vert
+        if rest.sum() > 2 * p:
+            # bounding box of the region (2p LPs) implies most of the remaining rows
+            lo = np.empty(p)
+            hi = np.empty(p)
+            for k in range(p):
+                ek = np.zeros(p)
+                ek[k] = 1.0
+                _, hi[k] = _lp.lp_max(ek, E, e)
+                _, v = _lp.lp_max(-ek, E, e)
+                lo[k] = -v
+            if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+                mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
+                rest &= E @ mid + np.abs(E) @ half > e + 1e-12
+        cand = is_hit | rest
+        facet_rows = {}
         done = np.zeros(nrow, bool)
+        hitrows = np.flatnonzero(is_hit)
         order = list(hitrows) + [j for j in np.flatnonzero(cand) if not is_hit[j]]
         for j in order:
             if done[j]:
@@ -271,6 +297,37 @@ class _Explorer:
             if fr > self.tol_facet:
                 facet_rows[j] = (dup, fc, fr)
         return facet_rows
+
+    def _qhull_redundant(self, E, slack, radius, rest, center):
+        """Rows certainly redundant by polar duality (Qhull), a filter before any LP.
+
+        With the interior point c and slacks s = e − E c > 0, row j is redundant iff
+        its polar point q_j = E_j r / s_j lies in the convex hull of the others.  A row
+        is declared redundant only if q_j is not a hull vertex and lies inside every
+        hull facet by a margin (1e-7 relative); all other rows go on to the LPs.
+        """
+        from scipy.spatial import ConvexHull, QhullError
+        Q = E * (radius / slack)[:, None]
+        try:
+            hull = ConvexHull(Q)
+        except (QhullError, ValueError):
+            z = np.zeros(E.shape[0], bool)
+            return z, z, None
+        verts = np.zeros(E.shape[0], bool)
+        verts[hull.vertices] = True
+        eq = hull.equations                              # n·x + o <= 0 inside
+        nn = np.linalg.norm(eq[:, :-1], axis=1)
+        # polar facets are primal vertices: t = c − r n / o
+        V = None
+        if np.all(eq[:, -1] < -1e-12):
+            V = center + radius * (-eq[:, :-1] / eq[:, -1:])
+        idx = np.flatnonzero(rest & ~verts)
+        if idx.size == 0:
+            return np.zeros(E.shape[0], bool), verts, V
+        dist = (Q[idx] @ eq[:, :-1].T + eq[:, -1]) / nn   # signed distances, < 0 inside
+        red = np.zeros(E.shape[0], bool)
+        red[idx[dist.max(axis=1) < -1e-7]] = True
+        return red, verts, V
 
     def facet_ball(self, data, j, dup):
         E, e = data["E"], data["e"]
@@ -350,6 +407,13 @@ class _Explorer:
         p = self.p
         stack = [(np.zeros((0, p)), np.zeros(0), fc, fr)]
         found = []
+        VF = None
+        V = data.get("vertices")
+        if V is not None:
+            onH = np.abs(V @ nrm - off) <= 1e-8
+            VF = V[onH] if onH.sum() >= p else None
+            if VF is not None and np.max(Eo @ VF.T - eo[:, None]) > 1e-7:
+                VF = None                               # inaccurate vertices: do not use
         pieces = 0
         while stack:
             pieces += 1
@@ -372,14 +436,22 @@ class _Explorer:
                 continue
             S, d2 = res
             found.append(S)
-            E2, e2 = d2["E"], d2["e"]
-            par = np.abs(E2 @ nrm) > 1 - 1e-9
-            cand = np.flatnonzero(~par)
+            E2, e2, lab2 = d2["E"], d2["e"], d2["labels"]
+            # z*(θ) is continuous, so the laws of S and of this region agree on the whole
+            # hyperplane; slack rows of constraints outside S therefore coincide there
+            # with rows of this region and cannot cut the facet: only the dual rows
+            # λ_S ≥ 0 can.
+            inS = np.zeros(self.mk + 1, bool)
+            inS[list(S)] = True
+            cand = np.flatnonzero((lab2 >= 0) & inS[np.where(lab2 >= 0, lab2, self.mk)])
+            cand = cand[np.abs(E2[cand] @ nrm) < 1 - 1e-9]
+            if VF is not None and cand.size:
+                # rows that stay inside at every vertex of the facet cannot cut it
+                mx = (VF @ E2[cand].T - e2[cand]).max(axis=0)
+                cand = cand[mx > -1e-9]
             cutE, cute = [], []
             for k in cand:
                 # does row k of the neighbour cut this piece of the facet?
-                if np.abs(E2[k]).sum() <= e2[k] + 1e-12:
-                    continue
                 _, val = _lp.lp_max(E2[k], PEf, Pef, eq_row=nrm, eq_rhs=off)
                 if val - e2[k] > 10 * self.tol_facet:
                     XEn = np.vstack([XE] + cutE + [-E2[k][None, :]])

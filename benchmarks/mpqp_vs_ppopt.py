@@ -1,0 +1,265 @@
+"""Benchmark: empc's mpQP solver against PPOPT on one problem set, side by side.
+
+Run (from the repository root)::
+
+    python benchmarks/mpqp_vs_ppopt.py            # full set, writes docs/benchmarks/mpqp.md
+    python benchmarks/mpqp_vs_ppopt.py --quick    # small subset, a couple of minutes
+    python benchmarks/mpqp_vs_ppopt.py --stretch  # also the thesis-size nutrunner (30 min budget)
+
+PPOPT (``pip install ppopt``, the ``bench`` extra) runs in a subprocess per
+problem and algorithm so that it can be killed at the timeout.  empc runs in
+this process, sequentially, on the same machine, in the same run.  Each
+empc solution is verified against Clarabel at random parameters.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import multiprocessing as mp
+import os
+import platform
+import subprocess
+import sys
+import time
+import traceback
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from empc.mpqp import solve, verify  # noqa: E402
+from empc.mpqp.problems import double_integrator, chain_of_masses, random_mpqp, nutrunner  # noqa: E402
+
+PPOPT_ALGOS = ("combinatorial_graph", "geometric", "graph", "combinatorial")
+
+
+# ------------------------------------------------------------------ problem set
+def problem_set(quick: bool, stretch: bool):
+    probs = []
+    Ns = [2, 5, 8] if quick else list(range(2, 16))
+    for N in Ns:
+        probs.append(("double integrator N=%d" % N, lambda N=N: double_integrator(N)))
+    chains = [(1, 5)] if quick else [(1, 5), (2, 5), (1, 10), (2, 10)]
+    for nu, N in chains:
+        probs.append((f"chain of masses, {nu} input{'s' if nu > 1 else ''}, N={N}",
+                      lambda nu=nu, N=N: chain_of_masses(2, nu, N)))
+    rnd = [(2, 5, 10), (3, 8, 20)] if quick else [(2, 5, 10), (3, 8, 20), (4, 10, 25), (5, 12, 30),
+                                                   (6, 15, 40)]
+    for p, n, m in rnd:
+        probs.append((f"random p={p} n={n} m={m}", lambda p=p, n=n, m=m: random_mpqp(p, n, m, seed=0)))
+    probs.append(("nutrunner Hp=60 (p=9 n=3 m=29)", lambda: nutrunner("hp60")))
+    if stretch:
+        probs.append(("nutrunner thesis (p=9 n=11 m=150)", lambda: nutrunner("thesis")))
+    return probs
+
+
+# ------------------------------------------------------------------------ PPOPT
+def _ppopt_child(prob_arrays, algo, conn):
+    try:
+        import io
+        import contextlib
+        from ppopt.mpqp_program import MPQP_Program
+        from ppopt.mp_solvers.solve_mpqp import solve_mpqp, mpqp_algorithm
+        a = prob_arrays
+        p = a["theta_min"].shape[0]
+        At = np.vstack([np.eye(p), -np.eye(p)])
+        bt = np.concatenate([a["theta_max"], -a["theta_min"]]).reshape(-1, 1)
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t0 = time.perf_counter()
+            prog = MPQP_Program(a["A"], a["b"].reshape(-1, 1), a["f"].reshape(-1, 1), a["F"], a["H"], At, bt,
+                                a["B"])
+            sol = solve_mpqp(prog, getattr(mpqp_algorithm, algo))
+            dt = time.perf_counter() - t0
+        conn.send(("ok", len(sol.critical_regions), dt))
+    except Exception as exc:  # report, never hide
+        conn.send(("error", repr(exc)[:300], 0.0))
+    finally:
+        conn.close()
+
+
+def run_ppopt(prob, algo, timeout):
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    arrays = {k: np.array(v) for k, v in prob.arrays().items()}
+    proc = ctx.Process(target=_ppopt_child, args=(arrays, algo, child))
+    t0 = time.perf_counter()
+    proc.start()
+    child.close()
+    res = None
+    if parent.poll(timeout):
+        try:
+            res = parent.recv()
+        except EOFError:
+            res = ("error", "child died", 0.0)
+    proc.join(5)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+    if res is None:
+        return dict(status="timeout", regions=None, seconds=time.perf_counter() - t0)
+    if res[0] == "ok":
+        return dict(status="ok", regions=res[1], seconds=res[2])
+    return dict(status="error", regions=None, seconds=None, error=res[1])
+
+
+# ------------------------------------------------------------------------- empc
+def run_empc(prob, time_limit=None, n_verify=10_000, workers=1):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        t0 = time.perf_counter()
+        sol = solve(prob, time_limit=time_limit, workers=workers)
+        dt = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    domain = "feasible" if prob.name.startswith("nutrunner") else "box"
+    rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
+    return dict(regions=len(sol.regions), seconds=dt, status=sol.status, stats=sol.stats, report=rep,
+                verify_seconds=time.perf_counter() - t1, warnings=[str(x.message) for x in w])
+
+
+def machine():
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import numpy, scipy, daqp  # noqa: F401
+    try:
+        from importlib.metadata import version
+        ppv = version("ppopt")
+    except Exception:
+        ppv = "?"
+    return (f"{cpu}, {os.cpu_count()} logical cores (shared), Python {platform.python_version()}, "
+            f"numpy {numpy.__version__}, scipy {scipy.__version__}, PPOPT {ppv}")
+
+
+def fmt_s(x):
+    if x is None:
+        return "—"
+    return f"{x:.3g}" if x < 100 else f"{x:.0f}"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small subset (minutes)")
+    ap.add_argument("--stretch", action="store_true", help="add the thesis-size nutrunner (empc only, 30 min)")
+    ap.add_argument("--stretch-only", action="store_true", help="run only the stretch case")
+    ap.add_argument("--timeout", type=float, default=240.0, help="PPOPT timeout per problem and algorithm [s]")
+    ap.add_argument("--algos", default="combinatorial_graph,geometric",
+                    help="PPOPT algorithms to run (fastest completed one is compared), comma-separated")
+    ap.add_argument("--no-ppopt", action="store_true", help="run empc only")
+    ap.add_argument("--only", default="", help="substring filter on problem names")
+    ap.add_argument("--n-verify", type=int, default=10_000)
+    ap.add_argument("--stretch-time", type=float, default=1800.0)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mpqp.md"))
+    args = ap.parse_args()
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    for a in algos:
+        if a not in PPOPT_ALGOS:
+            ap.error(f"unknown PPOPT algorithm {a!r}; choose from {PPOPT_ALGOS}")
+
+    probs = problem_set(args.quick, args.stretch or args.stretch_only)
+    if args.stretch_only:
+        probs = [p for p in probs if "thesis" in p[0]]
+    if args.only:
+        probs = [p for p in probs if args.only in p[0]]
+    rows = []
+    for label, make in probs:
+        prob = make()
+        stretch = "thesis" in label
+        print(f"== {label}: p={prob.p} n={prob.n} m={prob.m}", flush=True)
+        try:
+            e = run_empc(prob, time_limit=args.stretch_time if stretch else None,
+                         n_verify=2000 if stretch else args.n_verify)
+        except Exception:
+            traceback.print_exc()
+            e = None
+        if e:
+            r = e["report"]
+            print(f"   empc: {e['regions']} regions, {e['seconds']:.3f} s, {e['status']}, "
+                  f"verify err {r.max_rel_error:.1e}, uncovered {r.n_uncovered}/{r.n_feasible}", flush=True)
+        pp = {}
+        if not args.no_ppopt and not stretch:
+            for a in algos:
+                pp[a] = run_ppopt(prob, a, args.timeout)
+                print(f"   PPOPT {a}: {pp[a]}", flush=True)
+        rows.append((label, prob, e, pp))
+
+    write_report(rows, args, algos)
+
+
+def write_report(rows, args, algos):
+    cmd = "python benchmarks/mpqp_vs_ppopt.py " + " ".join(sys.argv[1:])
+    lines = ["# mpQP benchmark: empc vs PPOPT", "",
+             f"Generated {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} by `{cmd.strip()}`.", "",
+             f"Machine: {machine()}.", "",
+             "empc and PPOPT run sequentially in the same invocation on the same problems. "
+             f"PPOPT runs in a killable subprocess per algorithm with a {args.timeout:.0f} s timeout "
+             f"(algorithms tried: {', '.join(algos)}; the fastest completed run is compared, its region "
+             "count is the one shown, the others are listed in the last column). "
+             "PPOPT time includes building its `MPQP_Program` (which removes redundant constraints). "
+             "empc time is `empc.mpqp.solve` (single process); verification (Clarabel at random θ, "
+             f"{args.n_verify} samples; for the nutrunner problems in the bounding box of the feasible "
+             "parameter set) is not included.", "",
+             "| problem | p | n | m | regions empc | regions PPOPT | s empc | s PPOPT | speed-up | "
+             "max rel. err | uncovered / feasible samples | PPOPT runs |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    ratios_100 = []
+    ratios_all = []
+    for label, prob, e, pp in rows:
+        ok = {a: v for a, v in pp.items() if v["status"] == "ok"}
+        best = min(ok.items(), key=lambda kv: kv[1]["seconds"]) if ok else None
+        runs = "; ".join(f"{a}: " + (f"{v['regions']} in {v['seconds']:.3g} s" if v["status"] == "ok"
+                                     else v["status"] + (f" ({v.get('error', '')[:60]})" if v["status"] == "error" else ""))
+                         for a, v in pp.items()) or "not run"
+        if e is None:
+            lines.append(f"| {label} | {prob.p} | {prob.n} | {prob.m} | error | | | | | | | {runs} |")
+            continue
+        r = e["report"]
+        es = e["seconds"]
+        if best:
+            ratio = best[1]["seconds"] / es
+            ratios_all.append(ratio)
+            if max(best[1]["regions"], e["regions"]) >= 100:
+                ratios_100.append(ratio)
+            pr_regions, pr_s, rat = str(best[1]["regions"]), fmt_s(best[1]["seconds"]), f"{ratio:.0f}×" if ratio >= 10 else f"{ratio:.1f}×"
+        elif pp and all(v["status"] == "timeout" for v in pp.values()):
+            pr_regions, pr_s, rat = "timeout", f"> {args.timeout:.0f}", f"> {args.timeout / es:.0f}×"
+        else:
+            pr_regions, pr_s, rat = "—", "—", "—"
+        status = "" if e["status"] == "complete" else f" ({e['status']})"
+        lines.append(f"| {label} | {prob.p} | {prob.n} | {prob.m} | {e['regions']}{status} | {pr_regions} | "
+                     f"{fmt_s(es)} | {pr_s} | {rat} | {r.max_rel_error:.1e} | {r.n_uncovered} / {r.n_feasible} | "
+                     f"{runs} |")
+    lines.append("")
+    if ratios_all:
+        lines.append(f"Median speed-up over all problems PPOPT finished: {np.median(ratios_all):.1f}× "
+                     f"(min {min(ratios_all):.1f}×, max {max(ratios_all):.0f}×).")
+    if ratios_100:
+        lines.append(f"Median speed-up over problems with ≥ 100 regions: {np.median(ratios_100):.1f}× "
+                     f"({len(ratios_100)} problems, min {min(ratios_100):.1f}×).")
+    lines.append("")
+    for label, prob, e, pp in rows:
+        if e and e["warnings"]:
+            lines.append(f"- {label}: warnings: " + "; ".join(e["warnings"]))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.exists() and (args.only or args.stretch_only):
+        # append a section instead of overwriting the full table
+        with open(out, "a") as fh:
+            fh.write("\n\n## Partial run\n\n" + "\n".join(lines[2:]) + "\n")
+    else:
+        out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
