@@ -96,11 +96,12 @@ static uint8_t advance_q31(const empc_obs_q31_table_t *t, uint8_t q, const q31_t
     empc_affine_q31(&m->step, x, m->nx, u, tmp, st);
     {
         const empc_obs_reset_q31_t *r = &t->resets[(uint8_t)tag];
-        empc_affine_q31(&r->offset, tmp, r->offset.n_in, 0, off, st);
+        /* both maps read the pre-switch [x; e] */
+        empc_affine_q31(&r->map, tmp, m->nx, e, out, st);
+        empc_affine_q31(&r->offset, tmp, m->nx, e, off, st);
         for (j = 0u; j < t->ny; ++j) {
             e[j] = empc_add3_sat_q31(e[j], off[j], 0, st);
         }
-        empc_affine_q31(&r->map, tmp, r->map.n_in, 0, out, st);
         return r->target;
     }
 }
@@ -188,8 +189,8 @@ empc_status_t empc_obs_reset_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
     if (rs->source != h->mode || (t->delay > 0u && h->tag[t->delay - 1u] >= 0)) {
         return EMPC_STATUS_BAD_ARG;
     }
-    empc_affine_q31(&rs->map, xhat, rs->map.n_in, 0, t1, &st);
-    empc_affine_q31(&rs->offset, xhat, rs->offset.n_in, 0, yh, &st);
+    empc_affine_q31(&rs->map, xhat, t->modes[rs->source].nx, en, t1, &st);
+    empc_affine_q31(&rs->offset, xhat, t->modes[rs->source].nx, en, yh, &st);
     for (j = 0u; j < t->ny; ++j) {
         en[j] = empc_add3_sat_q31(en[j], yh[j], 0, &st);
     }
@@ -317,11 +318,11 @@ static uint8_t advance_f32(const empc_obs_f32_table_t *t, uint8_t q, const float
     }
     matvec_f32(m->nx, m->Phi, x, m->nx, m->Gamma, u, t->nu, m->gamma, tmp);
     r = &t->resets[(uint8_t)tag];
-    matvec_f32(t->ny, r->E, tmp, m->nx, 0, 0, 0u, r->s, off);
+    matvec_f32(t->modes[r->target].nx, r->R, tmp, m->nx, r->Re, e, t->ny, r->r, out);
+    matvec_f32(t->ny, r->E, tmp, m->nx, r->Ee, e, t->ny, r->s, off);
     for (j = 0u; j < t->ny; ++j) {
         e[j] += off[j];
     }
-    matvec_f32(t->modes[r->target].nx, r->R, tmp, m->nx, 0, 0, 0u, r->r, out);
     return r->target;
 }
 
@@ -411,8 +412,8 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     }
     ns = t->modes[rs->source].nx;
     nt = t->modes[rs->target].nx;
-    matvec_f32(nt, rs->R, xhat, ns, 0, 0, 0u, rs->r, t1);
-    matvec_f32(t->ny, rs->E, xhat, ns, 0, 0, 0u, rs->s, yh);
+    matvec_f32(nt, rs->R, xhat, ns, rs->Re, en, t->ny, rs->r, t1);
+    matvec_f32(t->ny, rs->E, xhat, ns, rs->Ee, en, t->ny, rs->s, yh);
     for (j = 0u; j < t->ny; ++j) {
         en[j] += yh[j];
     }

@@ -10,7 +10,8 @@
  *     nu = y - C xp - D u_{k-d} - e, and the current estimate is predicted over the delay
  *     with the d buffered inputs: xhat = Phi^d xc + sum_j Phi^(d-1-j) (Gamma u_{k-d+j} + gamma),
  *     applying any reset tagged on the way. xhat has the current mode's nx entries.
- *  2. optionally reset(r, xhat): mode switch x+ = R x + r, e+ = e + E x + s, applied to
+ *  2. optionally reset(r, xhat): mode switch x+ = R x + Re e + r, e+ = e + E x + Ee e + s
+ *     (x, e the pre-switch estimate and offset), applied to
  *     xhat now and (through a tag on the newest buffered input) to the delayed filter d
  *     samples later. Bumpless: the estimate jumps by exactly the reset map.
  *  3. input(u): the input u_k applied now; propagates the delayed filter with u_{k-d} and
@@ -52,7 +53,8 @@ typedef struct {
     empc_affine_q31_t step;  /**< [Phi Gamma][x; u] + gamma  nx x (nx+nu) */
 } empc_obs_mode_q31_t;
 
-/** One reset, fixed point: map x+ = R x + r (nx_target x nx_source), offset E x + s. */
+/** One reset, fixed point, on the concatenation [x; e] (nx_source + ny inputs):
+ *  map x+ = [R R_e][x; e] + r (nx_target outputs), offset e+ = e + [E E_e][x; e] + s. */
 typedef struct {
     uint8_t source;
     uint8_t target;
@@ -140,13 +142,15 @@ typedef struct {
     const float *L;      /**< nx x ny */
 } empc_obs_mode_f32_t;
 
-/** One reset, float32. */
+/** One reset, float32: x+ = R x + Re e + r, e+ = e + E x + Ee e + s. */
 typedef struct {
     uint8_t source;
     uint8_t target;
     const float *R;      /**< nx_target x nx_source */
+    const float *Re;     /**< nx_target x ny */
     const float *r;      /**< nx_target */
     const float *E;      /**< ny x nx_source */
+    const float *Ee;     /**< ny x ny */
     const float *s;      /**< ny */
 } empc_obs_reset_f32_t;
 

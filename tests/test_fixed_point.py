@@ -68,7 +68,7 @@ def test_inconsistent_scaling_is_a_value_error():
 
 def test_design_operators_and_offsets(design):
     tab = quantise_design(design)
-    assert tab.y_exp == (7, 13, 7, 10, 9) and tab.u_exp == (7,)
+    assert tab.y_exp == (7, 13, 7, 10, 10) and tab.u_exp == (7,)
     assert tab.modes[0].x_exp == (7, 9, 13, 4, 8, 0, 4)
     assert tab.modes[2].x_exp == (7, 7, 13, 0, 4)
     # the snug reset's bias carries N θ_snug exactly to within half an LSB of φ
@@ -91,9 +91,12 @@ def test_error_bound_is_finite_and_small(design):
     eb = error_bound(design)
     for md, cur in zip(design.modes, eb.current):
         assert np.all(np.isfinite(cur)) and np.all(cur > 0)
-        # below the state ranges (a useful statement, not a formality); it is loosest in
-        # S_stiff, reached through two resets, where the triangle inequality loses the
-        # correlation of φ̃ and its offset (docs/observer.md)
-        lim = 1e-3 if not md.name.startswith("S_stiff") else 3e-2
-        assert np.all(cur < lim * np.array(md.x_range)), md.name
+        # below the state ranges (a useful statement, not a formality): tight in the modes a
+        # run starts in, looser after switches (each one is bounded by the triangle inequality)
+        lim = 1e-4 if md.name == "R_slack" else 5e-2
+        assert np.all(cur < lim * np.array(md.x_range)), (md.name, cur / np.array(md.x_range))
+    # more switches allowed (cycles S→T→S) give a larger, still finite bound
+    eb6 = error_bound(design, max_switches=6)
+    assert all(np.all(b >= a * (1 - 1e-12)) for a, b in zip(eb.current, eb6.current))
+    assert all(np.all(np.isfinite(b)) for b in eb6.current)
     assert all(k > 100 for k in eb.steps)

@@ -25,6 +25,8 @@ RUNS = (
     dict(seed=11),
     dict(seed=12, theta_brake=0.30, operator="stiff"),
     dict(seed=14, theta_brake=0.50, omega_ref=4500.0, K_hold=0.05),
+    # the two-step baseline at 300 rpm: stop, unstick (S→T) and stop again
+    dict(seed=13, drive="twostep", rpm1=300.0),
 )
 
 
@@ -80,6 +82,8 @@ def test_runs_are_long_and_visit_all_phases(records):
     assert all(len(r.y) >= 10_000 for r in records)
     for r in records:
         assert {m[0] for m in r.mode} == {"R", "T", "S"}
+    names = [n for rr in records[-1].resets for n in rr]
+    assert "unstick_slack" in names and names.count("stop_slack") == 2
 
 
 def test_fixed_c_is_bit_exact_with_the_python_model(replays):
@@ -102,8 +106,9 @@ def test_no_saturation_on_nominal_runs(replays):
         assert all(s == 0 for s in r["stc"])
 
 
-def test_fixed_error_within_the_analytic_bound(design, replays):
-    eb = error_bound(design)
+def test_fixed_error_within_the_analytic_bound(design, records, replays):
+    n_sw = max(sum(len(x) for x in rec.resets) for rec in records)
+    eb = error_bound(design, max_switches=n_sw)
     worst_ratio = 0.0
     for r in replays:
         for q in set(r["modes"].tolist()):
@@ -148,7 +153,7 @@ def _bad_sequence(design, n=120, seed=0):
     ys[21, 2] = np.inf
     ys[22, 3] = -np.inf
     ys[23, 0] = 1e6          # out of range
-    ys[24, 4] = -481.0       # just outside [-480, 480]
+    ys[24, 4] = -1000.5      # just outside [-1000, 1000]
     ys[30:34] = np.nan       # four samples with nothing valid: predict only
     ys[40, :] = [np.inf, -np.inf, np.nan, 1e30, -1e30]
     return ys

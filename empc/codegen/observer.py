@@ -97,7 +97,7 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
                             map=_affine(f"{pre}_map", fr.map, arrays),
                             offset=_affine(f"{pre}_offset", fr.offset, arrays)))
         fr_ = dict(source=rs.source, target=rs.target, comment=rs.name)
-        for fld, mat in (("R", rs.R), ("r", rs.r), ("E", rs.E), ("s", rs.s)):
+        for fld, mat in (("R", rs.R), ("Re", rs.R_e), ("r", rs.r), ("E", rs.E), ("Ee", rs.E_e), ("s", rs.s)):
             nm = f"{pre}_{fld}_f32"
             farrays.append(dict(ctype="float", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
             fr_[fld] = nm

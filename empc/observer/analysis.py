@@ -31,7 +31,7 @@ offset error :math:`E\\varepsilon` together; in the entered mode the state error
 :math:`\\max_k|H_k|\\,B_{src} + G\\,\\delta_R + S w` (``δ_R`` the reset's own quantisation). Keeping
 ``R`` and ``E`` in one matrix keeps their cancellation (``φ̃ = φ − Nθ̂`` and the offset ``Nθ̂``
 move together, so the encoder prediction is unaffected). Bounds are propagated along the
-reset graph from the initial modes.
+reset graph from the initial modes, for at most ``max_switches`` switches per run.
 
 Overflow. The accumulator bound :math:`\\sum_j|F_{ij}|2^{31} + |B_i| \\le 2^{62}` holds for every
 row by construction (checked here). Saturation of an operator output is ruled out over a
@@ -79,28 +79,23 @@ def _impulse(Ae: np.ndarray, tol: float = 1e-13, kmax: int = 2_000_000) -> tuple
     raise ValueError(f"error dynamics: impulse response has not decayed after {kmax} steps")
 
 
-def _reset_response(md, Rq: np.ndarray, Eq: np.ndarray, tol: float = 1e-13) -> np.ndarray:
-    """``max_k |H_k|`` with ``H_k = Ae^k R − Σ_{i<k} Ae^i L E`` (target-mode error dynamics).
-
-    A source-mode error ``ε`` becomes a state error ``R ε`` and an offset error ``E ε``; the
-    offset error then drives the state error through ``−L``. Keeping both in one matrix keeps
-    their cancellation (e.g. ``φ̃ = φ − Nθ̂`` and the offset ``Nθ̂`` move together).
-    """
-    Ae, L = md.error_dynamics, md.L
-    H = Rq.copy()
-    acc = np.zeros_like(Rq)
-    Pk = np.eye(Ae.shape[0])
-    G = np.abs(H)
-    LE = L @ Eq
-    for _ in range(2_000_000):
-        acc = acc + Pk @ LE
-        Pk = Ae @ Pk
-        H_new = Pk @ Rq - acc
-        G = np.maximum(G, np.abs(H_new))
-        if np.abs(Pk).max() < tol:
+def _aug_power_sup(Ae: np.ndarray, L: np.ndarray, C: np.ndarray, M: np.ndarray,
+                   tol: float = 1e-13, kmax: int = 2_000_000) -> np.ndarray:
+    """``max_k |T A_aug^k T^{-1} M|`` element-wise (module docstring, output coordinates)."""
+    n, ny = Ae.shape[0], C.shape[0]
+    T = np.block([[np.eye(n), np.zeros((n, ny))], [C, np.eye(ny)]])
+    Ti = np.block([[np.eye(n), np.zeros((n, ny))], [-C, np.eye(ny)]])
+    X = Ti @ M                       # A_aug^k applied to this, in original coordinates
+    G = np.abs(T @ X)
+    top, bot = X[:n], X[n:]
+    LB = L @ bot
+    for _ in range(kmax):
+        top = Ae @ top - LB          # [Ae -L; 0 I] @ [top; bot]
+        cur = np.vstack([top, bot])
+        G = np.maximum(G, np.abs(T @ cur))
+        if np.abs(top - (Ae @ top - LB)).max() < tol * max(1.0, np.abs(top).max()):
             return G
-        H = H_new
-    raise ValueError("reset response: not decayed")
+    raise ValueError("error dynamics: augmented response has not converged")
 
 
 @dataclass(frozen=True)
@@ -119,8 +114,28 @@ class ErrorBound:
     steps: tuple[int, ...]
 
 
+def _longest_simple_path(design: ObserverDesign) -> int:
+    """Number of resets on the longest path through the reset graph that visits no mode twice."""
+    adj: dict[int, list[int]] = {}
+    for rs in design.resets:
+        adj.setdefault(rs.source, []).append(rs.target)
+    best = 0
+
+    def dfs(q: int, seen: frozenset, depth: int) -> None:
+        nonlocal best
+        best = max(best, depth)
+        for t in adj.get(q, []):
+            if t not in seen:
+                dfs(t, seen | {t}, depth + 1)
+
+    for q in range(len(design.modes)):
+        dfs(q, frozenset({q}), 0)
+    return best
+
+
 def error_bound(design: ObserverDesign, tables: FixedTables | None = None,
-                initial: tuple[str, ...] | None = None, r_nu: np.ndarray | None = None) -> ErrorBound:
+                initial: tuple[str, ...] | None = None, r_nu: np.ndarray | None = None,
+                max_switches: int | None = None) -> ErrorBound:
     """Bound :math:`|x^{fixed} - x^{float}|` per state and mode (module docstring).
 
     Parameters
@@ -132,6 +147,10 @@ def error_bound(design: ObserverDesign, tables: FixedTables | None = None,
         Modes the observer may start in (default: modes without an incoming reset).
     r_nu : ndarray, optional
         Innovation bound per channel (default: :func:`innovation_bound`).
+    max_switches : int, optional
+        Largest number of mode switches in a run (default: the longest path through the reset
+        graph that visits no mode twice). With cycles in the reset graph (S→T→S …) the bound
+        holds for runs with at most this many switches.
     """
     tab = tables or quantise_design(design)
     nmod = len(design.modes)
@@ -160,73 +179,122 @@ def error_bound(design: ObserverDesign, tables: FixedTables | None = None,
         dL = np.abs(fm.gain.M_q - md.L)
         IKC = np.abs(np.eye(n) - md.L @ md.C)
         S, G, K = _impulse(md.error_dynamics)
+        # l1 impulse response of the output-coordinate error [ε; Cε]
+        SC = np.zeros((design.ny, n))
+        P = np.eye(n)
+        for _ in range(K + 1):
+            SC += np.abs(md.C @ P)
+            P = md.error_dynamics @ P
+        w = IKC @ wp + np.abs(md.L) @ inj_y + dL @ r_nu + 0.5 * lsb_x
         Phij = [np.eye(n)]
         for _ in range(design.d):
             Phij.append(md.Phi @ Phij[-1])
         Phij = [np.abs(a) for a in Phij]
-        parts.append(dict(wp=wp, inj_y=inj_y, dL=dL, IKC=IKC, S=S, G=G, K=K, L=np.abs(md.L),
-                          lsb_x=lsb_x, Phij=Phij))
+        Tabs = np.abs(np.block([[np.eye(n), np.zeros((n, design.ny))], [md.C, np.eye(design.ny)]]))
+        Gid = _aug_power_sup(md.error_dynamics, md.L, md.C, np.eye(n + design.ny))
+        parts.append(dict(wp=wp, w=w, S=S, SC=SC, K=K, lsb_x=lsb_x, Phij=Phij, Tabs=Tabs, Gid=Gid,
+                          steady=np.concatenate([S @ w, SC @ w])))
 
-    def w_of(q, eps_e):
-        P = parts[q]
-        wc = P["L"] @ (P["inj_y"] + eps_e) + P["dL"] @ r_nu + 0.5 * P["lsb_x"]
-        return P["IKC"] @ P["wp"] + wc
+    def split(q: int, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """State and offset error bounds from an output-coordinate bound z = [ε; Cε + ε_e]."""
+        n = design.modes[q].n
+        bx = z[:n]
+        return bx, z[n:] + np.abs(design.modes[q].C) @ bx
 
-    B = [None] * nmod
-    Ee = [None] * nmod   # reported offset-error bound
-    Ew = [None] * nmod   # offset error acting as an independent constant input
-    for q in init:
-        Ee[q] = np.zeros(design.ny)
-        Ew[q] = np.zeros(design.ny)
-        B[q] = parts[q]["S"] @ w_of(q, Ee[q])
-    for _ in range(nmod + 1):
-        changed = False
+    def enter(k: int, z_src: np.ndarray) -> np.ndarray:
+        """Output-coordinate bound in the target of reset ``k`` entered with ``z_src``."""
+        rs, fr = design.resets[k], tab.resets[k]
+        src, tgt = rs.source, rs.target
+        ns = design.modes[src].n
+        ms, mt = design.modes[src], design.modes[tgt]
+        r_src = np.array(ms.x_range)
+        r_e = np.max(np.abs(rs.e_domain), axis=1)
+        Rq, Req = fr.map.M_q[:, :ns], fr.map.M_q[:, ns:]
+        Eq, Eeq = fr.offset.M_q[:, :ns], fr.offset.M_q[:, ns:]
+        # quantisation injected by the reset itself (original coordinates)
+        dx0 = (np.abs(Rq - rs.R) @ r_src + np.abs(Req - rs.R_e) @ r_e + np.abs(fr.map.b_q - rs.r)
+               + 0.5 * parts[tgt]["lsb_x"])
+        de0 = (np.abs(Eq - rs.E) @ r_src + np.abs(Eeq - rs.E_e) @ r_e + np.abs(fr.offset.b_q - rs.s)
+               + 0.5 * lsb_y)
+        ny = design.ny
+        Maug = np.block([[Rq, Req], [Eq, np.eye(ny) + Eeq]])
+        Ts = np.block([[np.eye(ns), np.zeros((ns, ny))], [ms.C, np.eye(ny)]])
+        Tt = np.block([[np.eye(mt.n), np.zeros((mt.n, ny))], [mt.C, np.eye(ny)]])
+        Mt = Tt @ Maug @ np.linalg.inv(Ts)       # the map in output coordinates
+        G = _aug_power_sup(mt.error_dynamics, mt.L, mt.C, Mt)
+        return G @ z_src + parts[tgt]["Gid"] @ (parts[tgt]["Tabs"] @ np.concatenate([dx0, de0])) \
+            + parts[tgt]["steady"]
+
+    # round r holds the bounds after exactly r switches (a run has at most max_switches)
+    cur: dict[int, np.ndarray] = {q: parts[q]["steady"].copy() for q in init}
+    Z = [cur.get(q) for q in range(nmod)]
+    n_sw = _longest_simple_path(design) if max_switches is None else int(max_switches)
+    for _ in range(n_sw):
+        nxt: dict[int, np.ndarray] = {}
         for k, rs in enumerate(design.resets):
-            src, tgt = rs.source, rs.target
-            if B[src] is None:
+            if rs.source not in cur:
                 continue
-            fr = tab.resets[k]
-            r_src = np.array(design.modes[src].x_range)
-            lsb_t = parts[tgt]["lsb_x"]
-            # quantisation injected by the reset itself
-            dx0 = np.abs(fr.map.M_q - rs.R) @ r_src + np.abs(fr.map.b_q - rs.r) + 0.5 * lsb_t
-            de0 = np.abs(fr.offset.M_q - rs.E) @ r_src + np.abs(fr.offset.b_q - rs.s) + 0.5 * lsb_y
-            # the source error enters state and offset together: H_k = Ae^k R - sum_{i<k} Ae^i L E
-            GR = _reset_response(design.modes[tgt], fr.map.M_q, fr.offset.M_q)
-            ee = Ee[src] + de0
-            b_new = GR @ B[src] + parts[tgt]["G"] @ dx0 + parts[tgt]["S"] @ w_of(tgt, ee)
-            e_rep = ee + np.abs(fr.offset.M_q) @ B[src]
-            if B[tgt] is None or np.any(b_new > B[tgt] * (1 + 1e-12)):
-                B[tgt] = b_new if B[tgt] is None else np.maximum(B[tgt], b_new)
-                Ee[tgt] = e_rep if Ee[tgt] is None else np.maximum(Ee[tgt], e_rep)
-                Ew[tgt] = ee if Ew[tgt] is None else np.maximum(Ew[tgt], ee)
-                changed = True
-        if not changed:
+            z = enter(k, cur[rs.source])
+            t = rs.target
+            nxt[t] = z if t not in nxt else np.maximum(nxt[t], z)
+            Z[t] = z if Z[t] is None else np.maximum(Z[t], z)
+        if not nxt:
             break
-    cur, ws = [], []
+        cur = nxt
     for q in range(nmod):
-        P = parts[q]
-        if B[q] is None:  # unreachable from the initial modes: bound it as if started there
-            Ee[q] = np.zeros(design.ny)
-            Ew[q] = np.zeros(design.ny)
-            B[q] = P["S"] @ w_of(q, Ee[q])
-        c = P["Phij"][design.d] @ B[q] + sum(P["Phij"][j] @ P["wp"] for j in range(design.d))
-        # a reset inside the delay chain: the source-mode chain mapped by |R|
+        if Z[q] is None:  # unreachable from the initial modes: bound it as if started there
+            Z[q] = parts[q]["steady"].copy()
+    B, Ee = [], []
+    for q in range(nmod):
+        bx, be = split(q, Z[q])
+        B.append(bx)
+        Ee.append(be)
+    ny = design.ny
+
+    def Tm(q: int) -> tuple[np.ndarray, np.ndarray]:
+        md = design.modes[q]
+        T = np.block([[np.eye(md.n), np.zeros((md.n, ny))], [md.C, np.eye(ny)]])
+        Ti = np.block([[np.eye(md.n), np.zeros((md.n, ny))], [-md.C, np.eye(ny)]])
+        return T, Ti
+
+    def pred(q: int, j: int) -> np.ndarray:
+        """``j`` prediction steps of mode ``q`` in output coordinates (offset unchanged)."""
+        md = design.modes[q]
+        T, Ti = Tm(q)
+        Pa = np.block([[np.linalg.matrix_power(md.Phi, j), np.zeros((md.n, ny))],
+                       [np.zeros((ny, md.n)), np.eye(ny)]])
+        return T @ Pa @ Ti
+
+    def inj(q: int) -> np.ndarray:
+        wp = parts[q]["wp"]
+        return np.concatenate([wp, np.abs(design.modes[q].C) @ wp])
+
+    cur_b = []
+    for q in range(nmod):
+        n = design.modes[q].n
+        zc = np.abs(pred(q, design.d)) @ Z[q] + sum(np.abs(pred(q, j)) @ inj(q) for j in range(design.d))
+        c = zc[:n]
+        # a reset inside the delay chain, after j + 1 steps of the source mode
         for k, rs in enumerate(design.resets):
             if rs.target != q:
                 continue
-            Ps = parts[rs.source]
+            src = rs.source
             fr = tab.resets[k]
-            Rq = np.abs(fr.map.M_q)
+            ns = design.modes[src].n
+            Maug = np.block([[fr.map.M_q[:, :ns], fr.map.M_q[:, ns:]],
+                             [fr.offset.M_q[:, :ns], np.eye(ny) + fr.offset.M_q[:, ns:]]])
+            Mt = Tm(q)[0] @ Maug @ Tm(src)[1]
+            rnd = Tm(q)[0] @ np.concatenate([0.5 * parts[q]["lsb_x"], 0.5 * lsb_y])
             for j in range(design.d):
-                src_part = Ps["Phij"][j + 1] @ B[rs.source] + sum(Ps["Phij"][i] @ Ps["wp"] for i in range(j + 1))
-                tail = P["Phij"][design.d - 1 - j]
-                cb = tail @ (Rq @ src_part + 0.5 * P["lsb_x"]) + sum(
-                    P["Phij"][i] @ P["wp"] for i in range(design.d - 1 - j))
-                c = np.maximum(c, cb)
-        cur.append(c)
-        ws.append(w_of(q, Ew[q]))
-    return ErrorBound(tuple(B), tuple(cur), tuple(Ee), tuple(ws), tuple(p["K"] for p in parts))
+                tail = pred(q, design.d - 1 - j)
+                zc = (np.abs(tail @ Mt @ pred(src, j + 1)) @ Z[src]
+                      + np.abs(tail @ Mt) @ sum(np.abs(pred(src, i)) @ inj(src) for i in range(j + 1))
+                      + np.abs(tail) @ np.abs(rnd)
+                      + sum(np.abs(pred(q, i)) @ inj(q) for i in range(design.d - 1 - j)))
+                c = np.maximum(c, zc[:n])
+        cur_b.append(c)
+    ws = [parts[q]["w"] for q in range(nmod)]
+    return ErrorBound(tuple(B), tuple(cur_b), tuple(Ee), tuple(ws), tuple(p["K"] for p in parts))
 
 
 @dataclass(frozen=True)
@@ -297,9 +365,11 @@ def overflow_report(design: ObserverDesign, tables: FixedTables | None = None,
         check(f"{md.name}.gain", fm.gain, -r_nu, r_nu, None)
     for rs, fr in zip(design.resets, tab.resets):
         src = design.modes[rs.source]
-        lo, hi = rs.domain[:, 0], rs.domain[:, 1]
-        check(f"{rs.name}.map", fr.map, lo, hi, src.C)
-        check(f"{rs.name}.offset", fr.offset, lo, hi, src.C)
+        lo = np.concatenate([rs.domain[:, 0], rs.e_domain[:, 0]])
+        hi = np.concatenate([rs.domain[:, 1], rs.e_domain[:, 1]])
+        Cy = np.hstack([src.C, np.zeros((design.ny, design.ny))])
+        check(f"{rs.name}.map", fr.map, lo, hi, Cy)
+        check(f"{rs.name}.offset", fr.offset, lo, hi, Cy)
     return rows
 
 

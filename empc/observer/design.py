@@ -24,8 +24,8 @@ the current state is the prediction over the delay with the inputs already appli
 The state the controller sees is the plant state :math:`\\hat x_k` (not enlarged).
 
 Resets. A mode switch :math:`q \\to q'` maps the estimate by an affine map
-:math:`x^+ = R x + r` and the runtime output offset by :math:`e^+ = e + E x + s` (``x`` the
-pre-switch estimate). A switch requested at sample :math:`k` acts between :math:`u_{k-1}` and
+:math:`x^+ = R x + R_e e + r` and the runtime output offset by :math:`e^+ = e + E x + E_e e + s`
+(``x``, ``e`` the pre-switch estimate and offset). A switch requested at sample :math:`k` acts between :math:`u_{k-1}` and
 :math:`u_k`; it is stored as a tag on the newest buffered input and applied again inside the
 delay prediction and, :math:`d` samples later, to the delayed filter itself, so the estimate the
 controller sees jumps by exactly the reset and the filter meets the switch at the right
@@ -138,11 +138,15 @@ class ModeSpec:
 
 @dataclass(frozen=True)
 class ResetSpec:
-    """A mode switch ``source → target``: ``x⁺ = R x + r``, ``e⁺ = e + E x + s``.
+    """A mode switch ``source → target``, affine in the estimate and the output offset:
 
-    ``domain`` (n_source × 2, ``[lo, hi]`` per state) is the set of source states where the
-    supervisor applies the switch (used only by the overflow analysis; default: the source's
-    operating box).
+    ``x⁺ = R x + R_e e + r``, ``e⁺ = e + E x + E_e e + s``.
+
+    ``R_e``/``E_e`` (default 0) let a switch read information kept in the offset, e.g. the
+    frozen joint angle ``θ_f`` when leaving a hold mode. ``domain`` (n_source × 2,
+    ``[lo, hi]`` per state) and ``e_domain`` (ny × 2) bound the states and offsets where the
+    supervisor applies the switch (used only by the overflow analysis; defaults: the source's
+    operating box and the measurement ranges).
     """
 
     name: str
@@ -153,6 +157,9 @@ class ResetSpec:
     E: np.ndarray | None = None
     s: np.ndarray | None = None
     domain: np.ndarray | None = None
+    R_e: np.ndarray | None = None
+    E_e: np.ndarray | None = None
+    e_domain: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -221,6 +228,9 @@ class ObserverReset:
     E: np.ndarray
     s: np.ndarray
     domain: np.ndarray
+    R_e: np.ndarray
+    E_e: np.ndarray
+    e_domain: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -434,7 +444,12 @@ def design_observer(name: str, modes: Sequence[ModeSpec], measurement: Measureme
         E = _finite(np.zeros((ny, ns)) if rs.E is None else rs.E, (ny, ns), f"{where}.E")
         s = _finite(np.zeros(ny) if rs.s is None else rs.s, (ny,), f"{where}.s")
         dom = out[i].x_oper if rs.domain is None else _finite(rs.domain, (ns, 2), f"{where}.domain")
-        rs_out.append(ObserverReset(rs.name, i, j, R, r, E, s, dom))
+        Re = _finite(np.zeros((nt, ny)) if rs.R_e is None else rs.R_e, (nt, ny), f"{where}.R_e")
+        Ee = _finite(np.zeros((ny, ny)) if rs.E_e is None else rs.E_e, (ny, ny), f"{where}.E_e")
+        ylim = np.maximum(np.abs(measurement.lo), np.abs(measurement.hi))
+        edom = (np.column_stack([-ylim, ylim]) if rs.e_domain is None
+                else _finite(rs.e_domain, (ny, 2), f"{where}.e_domain"))
+        rs_out.append(ObserverReset(rs.name, i, j, R, r, E, s, dom, Re, Ee, edom))
     inputs = {
         "name": name, "Ts": float(Ts), "u_range": list(u_range),
         "measurement": {"names": list(measurement.names), "sigma": list(measurement.sigma),
@@ -449,7 +464,8 @@ def design_observer(name: str, modes: Sequence[ModeSpec], measurement: Measureme
                   for ms, md in zip(modes, out)],
         "resets": [{"name": r.name, "source": out[r.source].name, "target": out[r.target].name,
                     "R": r.R.tolist(), "r": r.r.tolist(), "E": r.E.tolist(), "s": r.s.tolist(),
-                    "domain": r.domain.tolist()}
+                    "domain": r.domain.tolist(), "R_e": r.R_e.tolist(), "E_e": r.E_e.tolist(),
+                    "e_domain": np.asarray(r.e_domain).tolist()}
                    for r in rs_out],
     }
     return ObserverDesign(name, tuple(out), tuple(rs_out), measurement, float(Ts), d, u_range, inputs)

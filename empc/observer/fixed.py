@@ -196,7 +196,8 @@ class FixedMode:
 
 @dataclass(frozen=True)
 class FixedReset:
-    """Quantised reset: ``map``: ``R x + r``; ``offset``: ``E x + s`` (added to ``e``)."""
+    """Quantised reset on ``[x; e]``: ``map``: ``[R R_e][x; e] + r``; ``offset``:
+    ``[E E_e][x; e] + s`` (added to ``e``)."""
 
     source: int
     target: int
@@ -233,8 +234,10 @@ def quantise_design(design: ObserverDesign) -> FixedTables:
     for rs in design.resets:
         xs, xt = modes[rs.source].x_exp, modes[rs.target].x_exp
         resets.append(FixedReset(rs.source, rs.target,
-                                 quantise_affine(rs.R, xs, xt, rs.r, f"{rs.name}.map"),
-                                 quantise_affine(rs.E, xs, y_exp, rs.s, f"{rs.name}.offset")))
+                                 quantise_affine(np.hstack([rs.R, rs.R_e]), xs + y_exp, xt, rs.r,
+                                                 f"{rs.name}.map"),
+                                 quantise_affine(np.hstack([rs.E, rs.E_e]), xs + y_exp, y_exp, rs.s,
+                                                 f"{rs.name}.offset")))
     return FixedTables(y_exp, u_exp, tuple(modes), tuple(resets))
 
 
@@ -294,9 +297,10 @@ class FixedObserver:
             sat |= s
             if self.tags[j] >= 0:
                 rs = tab.resets[self.tags[j]]
-                off, s5 = rs.offset.apply(x)
+                xe = np.concatenate([x, e_now])
+                off, s5 = rs.offset.apply(xe)
+                x, s7 = rs.map.apply(xe)
                 e_now, s6 = saturate(e_now + off)
-                x, s7 = rs.map.apply(x)
                 sat |= s5 or s6 or s7
                 q = rs.target
         self.e_now = e_now
@@ -311,8 +315,9 @@ class FixedObserver:
             raise ValueError(f"reset: {name!r} starts in {d.modes[rs.source].name!r}, "
                              f"the observer is in {d.modes[self.mode].name!r}")
         X = np.asarray(X, np.int64)
-        out, s1 = rs.map.apply(X)
-        off, s2 = rs.offset.apply(X)
+        xe = np.concatenate([X, self.e_now])
+        out, s1 = rs.map.apply(xe)
+        off, s2 = rs.offset.apply(xe)
         self.e_now, s3 = saturate(self.e_now + off)
         if d.d:
             if self.tags[-1] >= 0:
@@ -338,9 +343,10 @@ class FixedObserver:
             k = self.tags[0]
             if k >= 0:
                 rs = tab.resets[k]
-                off, s1 = rs.offset.apply(xp)
+                xe = np.concatenate([xp, self.e])
+                off, s1 = rs.offset.apply(xe)
+                xp, s3 = rs.map.apply(xe)
                 self.e, s2 = saturate(self.e + off)
-                xp, s3 = rs.map.apply(xp)
                 self.mode_delayed = rs.target
                 sat = sat or s1 or s2 or s3
             self.ubuf[:-1] = self.ubuf[1:]

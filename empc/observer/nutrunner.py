@@ -11,6 +11,8 @@ Resets (model doc §3.5), as affine maps ``x⁺ = R x + r``, ``e⁺ = e + E x + 
 * ``snug_<op>`` (R→T): ``θ⁺ = θ − θ_snug``, ``φ⁺ = φ − N θ_snug``; ``s_φ = N θ_snug``;
 * ``stop_<op>`` (T→S): ``x_S = [i, φ − N θ̂, ω, ψ, ψ̇]``; ``E_φ = N e_θ`` (the offset takes
   ``N θ̂_f``);
+* ``unstick_<op>`` (S→T, the joint moves again): ``θ_f = (e_φ − Nθ_snug)/N`` is read from the
+  offset, ``x_T = [i, φ̃ + Nθ_f, ω, θ_f, 0, ψ, ψ̇]``, ``e_φ⁺ = Nθ_snug``;
 * ``stiffen_<phase>`` (slack→stiff operator, same phase): identity.
 """
 
@@ -56,6 +58,9 @@ def operating_boxes(p: ParameterTable = NUTRUNNER_PARAMETERS) -> dict[str, np.nd
 def nutrunner_measurement(p: ParameterTable = NUTRUNNER_PARAMETERS) -> MeasurementSpec:
     """Channels ``[i, ω, T_t, ψ̈, φ]``: σ from the table, valid ranges and the 1 ms delay.
 
+    The encoder range ±1000 rad covers a whole tightening of the soft joint too
+    (``N(θ_snug + 50/11) ≈ 600`` rad).
+
     The encoder has no additive noise but is quantised to ``2π/8000``; its σ is the
     quantisation's standard deviation ``q/√12``.
     """
@@ -64,8 +69,8 @@ def nutrunner_measurement(p: ParameterTable = NUTRUNNER_PARAMETERS) -> Measureme
     return MeasurementSpec(
         names=("i", "omega", "T_t", "psi_ddot", "phi"),
         sigma=(v.sigma_i, v.sigma_omega, v.sigma_T, v.sigma_psiddot, q_phi / np.sqrt(12.0)),
-        lo=(-100.0, -8000.0, -120.0, -1000.0, -480.0),
-        hi=(100.0, 8000.0, 120.0, 1000.0, 480.0),
+        lo=(-100.0, -8000.0, -120.0, -1000.0, -1000.0),
+        hi=(100.0, 8000.0, 120.0, 1000.0, 1000.0),
         delay=v.delay)
 
 
@@ -100,7 +105,7 @@ def nutrunner_observer(p: ParameterTable = NUTRUNNER_PARAMETERS, name: str = "nu
         s[4] = v.N * v.theta_snug
         dom = boxes["R"].copy()
         dom[3] = [v.theta_snug, v.theta_snug + 0.5]          # applied when θ̂ ≥ θ_snug
-        dom[1] = [v.N * (v.theta_snug - 0.2), v.N * (v.theta_snug + 0.6)]  # twist ≤ 0.2 rad
+        dom[1] = [v.N * (v.theta_snug - 0.2), v.N * (v.theta_snug + 0.6)]  # twist <= 0.2 rad
         resets.append(ResetSpec(f"snug_{op}", f"R_{op}", f"T_{op}", np.eye(7), r, None, s, dom))
         Rs = np.zeros((5, 7))
         for row, col in enumerate([0, 1, 2, 5, 6]):
@@ -109,6 +114,25 @@ def nutrunner_observer(p: ParameterTable = NUTRUNNER_PARAMETERS, name: str = "nu
         E = np.zeros((5, 7))
         E[4, 3] = v.N
         resets.append(ResetSpec(f"stop_{op}", f"T_{op}", f"S_{op}", Rs, None, E, None))
+        # S→T (the joint moves again, e.g. the second step of a two-step tightening):
+        # θ_f = (e_φ − Nθ_snug)/N is read from the offset; x_T = [i, φ̃ + Nθ_f, ω, θ_f, 0, ψ, ψ̇]
+        Ru = np.zeros((7, 5))
+        for row, col in ((0, 0), (1, 1), (2, 2), (5, 3), (6, 4)):
+            Ru[row, col] = 1.0
+        Re = np.zeros((7, 5))
+        Re[1, 4] = 1.0
+        Re[3, 4] = 1.0 / v.N
+        ru = np.zeros(7)
+        ru[1] = -v.N * v.theta_snug
+        ru[3] = -v.theta_snug
+        Ee = np.zeros((5, 5))
+        Ee[4, 4] = -1.0
+        su = np.zeros(5)
+        su[4] = v.N * v.theta_snug
+        edom = np.zeros((5, 2))
+        edom[4] = [v.N * (v.theta_snug - 0.5), v.N * (v.theta_snug + 5.0)]
+        resets.append(ResetSpec(f"unstick_{op}", f"S_{op}", f"T_{op}", Ru, ru, None, su, None,
+                                Re, Ee, edom))
     if "slack" in operators and "stiff" in operators:
         for phase, n in (("R", 7), ("T", 7), ("S", 5)):
             resets.append(ResetSpec(f"stiffen_{phase}", f"{phase}_slack", f"{phase}_stiff", np.eye(n)))

@@ -103,8 +103,8 @@ class FloatObserver:
         f = self.dtype.type
         self._m = [dict(Phi=md.Phi.astype(f), Gamma=md.Gamma.astype(f), gamma=md.gamma.astype(f),
                         C=md.C.astype(f), D=md.D.astype(f), L=md.L.astype(f)) for md in design.modes]
-        self._r = [dict(R=rs.R.astype(f), r=rs.r.astype(f), E=rs.E.astype(f), s=rs.s.astype(f))
-                   for rs in design.resets]
+        self._r = [dict(R=rs.R.astype(f), r=rs.r.astype(f), E=rs.E.astype(f), s=rs.s.astype(f),
+                        Re=rs.R_e.astype(f), Ee=rs.E_e.astype(f)) for rs in design.resets]
         self.init(mode or design.modes[0].name)
 
     def init(self, mode: str, x0=None, e0=None) -> None:
@@ -147,8 +147,7 @@ class FloatObserver:
             x = _mv(M["Phi"], x, M["Gamma"], self.ubuf[j], M["gamma"])
             if self.tags[j] >= 0:
                 rs = self._r[self.tags[j]]
-                e_now = e_now + _mv(rs["E"], x, c=rs["s"])
-                x = _mv(rs["R"], x, c=rs["r"])
+                x, e_now = _mv(rs["R"], x, rs["Re"], e_now, rs["r"]), e_now + _mv(rs["E"], x, rs["Ee"], e_now, rs["s"])
                 q = d.resets[self.tags[j]].target
         self.e_now = e_now
         self.status = st
@@ -168,8 +167,8 @@ class FloatObserver:
                              f"the observer is in {d.modes[self.mode].name!r}")
         R = self._r[k]
         xhat = np.asarray(xhat, self.dtype)
-        out = _mv(R["R"], xhat, c=R["r"])
-        self.e_now = self.e_now + _mv(R["E"], xhat, c=R["s"])
+        out = _mv(R["R"], xhat, R["Re"], self.e_now, R["r"])
+        self.e_now = self.e_now + _mv(R["E"], xhat, R["Ee"], self.e_now, R["s"])
         if d.d:
             if self.tags[-1] >= 0:
                 raise ValueError(f"reset: {name!r}: a reset is already pending at this sample")
@@ -183,9 +182,10 @@ class FloatObserver:
 
     def _apply_delayed(self, k: int, x: np.ndarray) -> np.ndarray:
         R = self._r[k]
-        self.e = self.e + _mv(R["E"], x, c=R["s"])
+        out = _mv(R["R"], x, R["Re"], self.e, R["r"])
+        self.e = self.e + _mv(R["E"], x, R["Ee"], self.e, R["s"])
         self.mode_delayed = self.design.resets[k].target
-        return _mv(R["R"], x, c=R["r"])
+        return out
 
     def input(self, u) -> None:
         """Record the applied input ``u_k`` and propagate the delayed filter one sample."""

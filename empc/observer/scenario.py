@@ -14,7 +14,8 @@ if that module is missing, asking for it raises ``ValueError``.
 
 A small supervisor switches the observer's mode from the *estimate*: ``snug`` when
 ``θ̂ ≥ θ_snug``, ``stop`` when ``θ̂̇ ≤ 0`` and ``T̂_t < k_j θ̂`` (the physical stick guard),
-``stiffen`` at ``t̂_snug + t_react``. Every reading, input and switch is logged, so the same
+``unstick`` when ``T̂_t > k_j θ_f + h`` (``θ_f`` read from the φ offset; ``h`` = 0.5 Nm of
+hysteresis against noise), ``stiffen`` at ``t̂_snug + t_react``. Every reading, input and switch is logged, so the same
 run can be replayed through any observer implementation (float32, fixed point, compiled C).
 """
 
@@ -78,9 +79,6 @@ def _make_drive(kind: str, p: ParameterTable, **kw):
         def drive(sample: Sample, _c=ctrl) -> float:
             return float(np.atleast_1d(_c.step(sample))[0])
         drive.reset = ctrl.reset  # type: ignore[attr-defined]
-        # The two-step strategy stops the joint between its steps; the observer's T→S switch
-        # (one way: the controller phases never go back to T) waits for the final stop.
-        drive.allow_stop = lambda _c=ctrl: _c.phase in ("hold", "release", "done")  # type: ignore[attr-defined]
         return drive
     raise ValueError(f"drive: unknown drive {kind!r}; choose 'script' or 'twostep'")
 
@@ -135,8 +133,9 @@ class ObserverHarness:
     """A :class:`empc.sim.Controller`: drive + float64 observer + supervisor, with logging."""
 
     def __init__(self, design: ObserverDesign, p: ParameterTable, drive, initial_mode: str,
-                 operator: str):
+                 operator: str, hysteresis: float = 0.5):
         self.design, self.p, self.drive = design, p, drive
+        self.hysteresis = hysteresis
         self.initial_mode = initial_mode
         self.operator = operator
         self.reset()
@@ -159,11 +158,17 @@ class ObserverHarness:
             xhat = self.obs.reset(f"snug_{op}", xhat)
             done.append(f"snug_{op}")
             self.t_snug = t
-        elif phase == "T" and getattr(self.drive, "allow_stop", lambda: True)():
+        elif phase == "T":
             T_hat = float(self.design.modes[self.obs.mode].C[2] @ xhat)
             if xhat[4] <= 0.0 and T_hat < v.k_j * xhat[3]:
                 xhat = self.obs.reset(f"stop_{op}", xhat)
                 done.append(f"stop_{op}")
+        elif phase == "S":
+            T_hat = float(self.design.modes[self.obs.mode].C[2] @ xhat)
+            theta_f = (float(self.obs.e_now[4]) - v.N * v.theta_snug) / v.N
+            if T_hat > v.k_j * theta_f + self.hysteresis:
+                xhat = self.obs.reset(f"unstick_{op}", xhat)
+                done.append(f"unstick_{op}")
         name = self.design.modes[self.obs.mode].name
         phase, op = name.split("_")
         if (self.operator == "slack_then_stiff" and op == "slack" and self.t_snug is not None
