@@ -1,0 +1,295 @@
+"""Generated C of the explicit law (empc.codegen.law + c_runtime/empc_law.c) through cffi.
+
+Three-way oracle: the MPC solved online (cvxpy ``solve_direct`` and the condensed QP by
+DAQP), the Python evaluation of the explicit law (tree + laws), and the compiled C. Every
+build is a fresh, uniquely named cffi module in a fresh folder. A machine without a C compiler
+fails these tests (the build raises CompilerNotFound), it never passes them.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import numpy as np
+import pytest
+
+from empc.codegen.law import RUNTIME_FILES, build_c_law, law_cdef, render_law
+from empc.codegen.render import RUNTIME_DIR
+from empc.discretise import discretise
+from empc.explicit import (NO_LAW, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_MEAS_NAN, Budget,
+                           BudgetExceededError, build_tree, simplify)
+from empc.explicit.fixed import quantise_tree
+from empc.mpc import Bound, Input, Interval, MPCSpec, Track, condense, solve_condensed, solve_direct
+from empc.mpqp import solve, verify
+from empc.mpqp.problems import double_integrator, nutrunner
+from empc.observer.cbuild import CompilerNotFound, STRICT_FLAGS
+
+from test_explicit import facet_samples, region_samples
+
+
+def _solve(prob):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return solve(prob)
+
+
+class Case:
+    def __init__(self, sol, pwa, tree, fx, clib, cmpc=None, spec=None, model=None):
+        self.sol, self.pwa, self.tree, self.fx, self.c = sol, pwa, tree, fx, clib
+        self.cmpc, self.spec, self.model = cmpc, spec, model
+
+
+def di_mpc():
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    model = discretise(A, B, np.eye(2), np.zeros((2, 1)), 0.5, state_names=("p", "v"))
+    spec = MPCSpec(Hp=5, inputs=(Input("u", -1.0, 1.0, R_delta=0.1, prev=Interval("u_prev", -1, 1)),),
+                   state_box=(Interval("p", -5.0, 5.0, 5.0), Interval("v", -2.0, 2.0, 2.0)),
+                   tracks=(Track("p", 1.0), Track("v", 0.1)), bounds=(Bound("v", -2.0, 2.0),))
+    return spec, model
+
+
+@pytest.fixture(scope="module")
+def mpc(tmp_path_factory):
+    spec, model = di_mpc()
+    cm = condense(spec, model)
+    sol = _solve(cm.mpqp)
+    rep = verify(cm.mpqp, sol, n_samples=4000)
+    assert rep.n_overlap_conflicts == 0 and rep.max_abs_error < 1e-8, rep  # precondition
+    pwa = simplify(sol, cm)
+    tree = build_tree(pwa)
+    fx = quantise_tree(tree)
+    clib = build_c_law(tree, tmp_path_factory.mktemp("law_mpc"), "dimpc", fixed=fx)
+    return Case(sol, pwa, tree, fx, clib, cm, spec, model)
+
+
+@pytest.fixture(scope="module")
+def di5(tmp_path_factory):
+    sol = _solve(double_integrator(5))
+    pwa = simplify(sol, u_min=[-1.0], u_max=[1.0])
+    tree = build_tree(pwa)
+    fx = quantise_tree(tree)
+    return Case(sol, pwa, tree, fx, build_c_law(tree, tmp_path_factory.mktemp("law_di5"), "di5", fixed=fx))
+
+
+@pytest.fixture(scope="module")
+def hp60(tmp_path_factory):
+    sol = _solve(nutrunner("hp60"))
+    pwa = simplify(sol)
+    tree = build_tree(pwa)
+    fx = quantise_tree(tree)
+    return Case(sol, pwa, tree, fx, build_c_law(tree, tmp_path_factory.mktemp("law_hp60"), "hp60", fixed=fx))
+
+
+def _box_points(case, n, seed, spread=0.0):
+    rng = np.random.default_rng(seed)
+    lo, hi = case.tree.theta_min, case.tree.theta_max
+    w = hi - lo
+    return lo - spread * w + (1 + 2 * spread) * w * rng.random((n, case.tree.p))
+
+
+def _rel(a, b, scale):
+    return float((np.abs(a - b) / np.maximum(np.abs(b), scale)).max())
+
+
+# ---------------------------------------------------------------------------------------
+# three-way
+
+
+def test_three_way_inside_the_box(mpc):
+    cm = mpc.cmpc
+    Th = _box_points(mpc, 10_000, seed=0)
+    U_py, law_py, st_py = mpc.tree.evaluate_batch(Th)
+    # online: the condensed QP (DAQP) at every point
+    U_qp = np.array([cm.first_move(th, solve_condensed(cm, th)[0]) for th in Th])
+    assert np.abs(U_py - U_qp).max() < 1e-8
+    # C float32 against the Python law: 1e-4 relative (scale: the output range)
+    U_c, law_c, st_c = mpc.c.eval_f32(Th)
+    assert _rel(U_c, U_py, 1.0) < 1e-4
+    assert np.mean(law_c == law_py) > 0.999  # float32 may pick the neighbour within ~1e-7 of a facet
+    np.testing.assert_array_equal(st_c, st_py)
+    assert np.all(st_c == 0)
+    # cvxpy on a subset (40 ms a solve)
+    for th, u_py, u_c in zip(Th[:150], U_py[:150], U_c[:150]):
+        u_cvx, _ = solve_direct(mpc.spec, mpc.model, th)
+        assert abs(u_cvx[0, 0] - u_py[0]) < 1e-5  # Clarabel (interior point) accuracy
+        assert abs(u_cvx[0, 0] - u_c[0]) < 1e-4
+
+
+def test_three_way_on_region_boundaries(mpc):
+    Th = facet_samples(mpc.sol, mpc.pwa, 4, seed=1)
+    assert Th.shape[0] >= 500
+    cm = mpc.cmpc
+    U_py, _, st_py = mpc.tree.evaluate_batch(Th)
+    U_qp = np.array([cm.first_move(th, solve_condensed(cm, th)[0]) for th in Th])
+    assert np.abs(U_py - U_qp).max() < 1e-8
+    U_c, _, st_c = mpc.c.eval_f32(Th)
+    assert _rel(U_c, U_py, 1.0) < 1e-4
+    np.testing.assert_array_equal(st_c, st_py)
+    for th, u_py in zip(Th[:60], U_py[:60]):
+        u_cvx, _ = solve_direct(mpc.spec, mpc.model, th)
+        assert abs(u_cvx[0, 0] - u_py[0]) < 1e-5  # Clarabel (interior point) accuracy
+
+
+def test_three_way_outside_the_box_is_clamped(mpc):
+    Th = _box_points(mpc, 10_000, seed=2, spread=0.5)
+    out = np.any((Th < mpc.tree.theta_min) | (Th > mpc.tree.theta_max), axis=1)
+    assert out.sum() > 5000
+    Tc = np.clip(Th, mpc.tree.theta_min, mpc.tree.theta_max)
+    U_py, _, st_py = mpc.tree.evaluate_batch(Th)
+    U_c, _, st_c = mpc.c.eval_f32(Th)
+    np.testing.assert_array_equal((st_c & STATUS_CLAMPED) > 0, out)
+    np.testing.assert_array_equal(st_c, st_py)
+    assert _rel(U_c, U_py, 1.0) < 1e-4
+    cm = mpc.cmpc
+    sel = np.flatnonzero(out)[:40]
+    for i in sel:
+        u_cvx, _ = solve_direct(mpc.spec, mpc.model, Tc[i])
+        assert abs(u_cvx[0, 0] - U_c[i, 0]) < 1e-4
+    U_qp = np.array([cm.first_move(th, solve_condensed(cm, th)[0]) for th in Tc[out]])
+    assert np.abs(U_py[out] - U_qp).max() < 1e-8
+
+
+def test_fixed_point_is_bit_exact_and_within_its_bound(mpc, di5, hp60):
+    for case, spread in ((mpc, 0.3), (di5, 0.3), (hp60, 0.0)):
+        fx = case.fx
+        if case is hp60:
+            Th = region_samples(case.pwa, 90, seed=3)
+        else:
+            Th = _box_points(case, 10_000, seed=3, spread=spread)
+        X = fx.quantise_theta(Th)
+        U_c, law_c, st_c = case.c.eval_q31(X)
+        U_m, law_m, st_m = fx.evaluate_batch(X)
+        np.testing.assert_array_equal(U_c, U_m)
+        np.testing.assert_array_equal(law_c, law_m)
+        np.testing.assert_array_equal(st_c, st_m)
+        U_ex, _, st_ex = case.tree.evaluate_batch(fx.theta_of(X))
+        err = np.abs(fx.u_of(U_c) - U_ex).max(axis=0)
+        assert np.all(err <= fx.bound), (err, fx.bound)
+        assert np.all(err > 0)  # a real quantisation error, not a copy of the float law
+        # flags agree with the float law except where a tree test may flip
+        assert np.mean(st_c == st_ex) > 0.999
+
+
+def test_infeasible_parameters_are_flagged_in_c(di5):
+    Th = _box_points(di5, 10_000, seed=4)
+    feas = di5.sol.locate_batch(Th) >= 0
+    assert 1000 < (~feas).sum() < 9000
+    U_c, law_c, st_c = di5.c.eval_f32(Th)
+    fb = (st_c & STATUS_FALLBACK) > 0
+    # feasibility rows carry a 1e-6 tolerance: compare away from the boundary
+    V = np.min(np.abs(Th @ di5.tree.feas[:, :-1].T - di5.tree.feas[:, -1]), axis=1)
+    far = V > 1e-4
+    np.testing.assert_array_equal(fb[far], ~feas[far])
+    assert np.all(np.abs(U_c) <= 1.0)
+    X = di5.fx.quantise_theta(Th)
+    _, _, sq = di5.c.eval_q31(X)
+    np.testing.assert_array_equal(((sq & STATUS_FALLBACK) > 0)[far], ~feas[far])
+
+
+def test_nutrunner_c_matches_python_on_the_regions(hp60):
+    Th = region_samples(hp60.pwa, 90, seed=5)
+    assert Th.shape[0] >= 10_000
+    U_py, law_py, st_py = hp60.tree.evaluate_batch(Th)
+    assert np.all(st_py == 0)
+    U_c, law_c, st_c = hp60.c.eval_f32(Th)
+    scale = np.abs(U_py).max()
+    assert _rel(U_c, U_py, scale) < 1e-4
+    np.testing.assert_array_equal(st_c, st_py)
+    z = hp60.sol.evaluate_batch(Th)[:, 0]
+    assert np.abs(U_py[:, 0] - z).max() <= 1e-7 * hp60.pwa.law_scale()[0]
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [0.0, 0.0, -np.inf]])
+def test_non_finite_parameter_gives_the_safe_output(mpc, bad):
+    U_c, law_c, st_c = mpc.c.eval_f32(np.array([bad]))
+    assert st_c[0] == STATUS_FALLBACK | STATUS_MEAS_NAN
+    assert law_c[0] == NO_LAW
+    np.testing.assert_array_equal(U_c[0], mpc.tree.u_safe.astype(np.float32))
+    U_py, law_py, st_py = mpc.tree.evaluate_batch(np.array([bad]))
+    assert (law_py[0], st_py[0]) == (law_c[0], st_c[0])
+
+
+# ---------------------------------------------------------------------------------------
+# the generated folder
+
+
+def test_rendering_is_deterministic_and_the_runtime_is_copied_verbatim(mpc):
+    a = render_law(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=mpc.fx)
+    b = render_law(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=quantise_tree(mpc.tree))
+    assert a == b
+    for n in RUNTIME_FILES:
+        assert a[n] == (RUNTIME_DIR / n).read_text()
+    on_disk = {p.name: p.read_text() for p in mpc.c.out_dir.iterdir()}
+    assert on_disk == a
+    h, c = a["dimpc_law.h"], a["dimpc_law.c"]
+    assert "generated by empc" in h and "do not edit" in c
+    assert h.count("#ifndef DIMPC_LAW_H") == 1 and "#endif" in h
+    # tables are static const with fixed-width types and prefixed with the name
+    decls = re.findall(r"^static const (\w+) (\w+)", c, flags=re.M)
+    assert len(decls) > 10
+    for ctype, sym in decls:
+        assert sym.startswith("dimpc_law_"), sym
+        assert ctype in ("float32_t", "q31_t", "q63_t", "uint16_t", "uint8_t",
+                         "empc_law_f32_t", "empc_law_q31_t")
+    assert not re.search(r"^(?!static const)\w.*=\s*\{", c, flags=re.M)  # no non-const tables
+    for forbidden in ("malloc", "printf", "stdio", "double"):
+        assert forbidden not in c
+    # another name changes only names, a different tree changes the banner hash
+    other = render_law(mpc.tree, "ctl2", fixed=mpc.fx, formats=("f32", "q31"))
+    assert other["ctl2_law.c"].replace("ctl2", "dimpc").replace("CTL2", "DIMPC").split("\n")[1:] \
+        == c.split("\n")[1:]
+
+
+def test_cdef_is_plain_and_matches_the_header(mpc):
+    cd = law_cdef(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=mpc.fx)
+    assert "#include" not in cd and "#if" not in cd
+    assert not re.search(r"#define \w+\(", cd)
+    h = render_law(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=mpc.fx)["dimpc_law.h"]
+    for line in cd.splitlines():
+        if line and not line.startswith("typedef"):
+            assert line in h, line
+    assert f"#define DIMPC_LAW_N_PARAM {mpc.tree.p}" in cd
+    assert f"#define DIMPC_LAW_DEPTH {mpc.tree.stats.depth}" in cd
+
+
+def test_generated_sources_compile_strictly(mpc):
+    import subprocess
+
+    from empc.observer.cbuild import find_compiler
+    cc = find_compiler()
+    out = mpc.c.out_dir
+    for opt in ("-O0", "-O2", "-Os"):
+        for src in sorted(out.glob("*.c")):
+            r = subprocess.run([cc, *STRICT_FLAGS, "-Wconversion", opt, "-I", str(out), "-c",
+                                str(src), "-o", "/dev/null"], capture_output=True, text=True)
+            assert r.returncode == 0, r.stderr
+
+
+def test_byte_budget_and_bad_arguments(mpc, tmp_path):
+    st = mpc.tree.stats
+    with pytest.raises(BudgetExceededError, match=rf"max_bytes = {st.bytes_q31 - 1} .* {st.bytes_q31}"):
+        render_law(mpc.tree, "x", formats=("q31",), fixed=mpc.fx, budget=Budget(max_bytes=st.bytes_q31 - 1))
+    render_law(mpc.tree, "x", formats=("f32",), budget=Budget(max_bytes=st.bytes_f32))
+    with pytest.raises(ValueError, match="name"):
+        render_law(mpc.tree, "1bad-name")
+    with pytest.raises(ValueError, match="formats"):
+        render_law(mpc.tree, "x", formats=("f64",))
+    with pytest.raises(ValueError, match="fixed"):
+        render_law(mpc.tree, "x", formats=("q31",), fixed=quantise_tree(build_tree(mpc.pwa)))
+
+
+def test_each_build_is_a_fresh_module(mpc, tmp_path):
+    a = build_c_law(mpc.tree, tmp_path, "dimpc", formats=("f32",))
+    b = build_c_law(mpc.tree, tmp_path, "dimpc", formats=("f32",))
+    assert a.out_dir != b.out_dir and a.lib is not b.lib
+    Th = _box_points(mpc, 50, seed=6)
+    np.testing.assert_array_equal(a.eval_f32(Th)[0], b.eval_f32(Th)[0])
+
+
+def test_missing_compiler_is_an_error_not_a_pass(mpc, tmp_path, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    with pytest.raises(CompilerNotFound):
+        build_c_law(mpc.tree, tmp_path, "nocc")
