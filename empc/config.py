@@ -66,6 +66,8 @@ class Config:
         SHA-256 of the canonical JSON of the parsed TOML (sorted keys).
     raw : Mapping
         The parsed TOML document.
+    controller : ControllerSpec or None
+        The ``[controller]`` section (phases, MPC per phase, switches), if present.
     """
 
     name: str
@@ -79,6 +81,7 @@ class Config:
     source: str
     digest: str
     raw: Mapping[str, Any]
+    controller: Any = None
 
 
 def default_config_path() -> Path:
@@ -105,7 +108,7 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     digest = hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()
-    _keys(raw, "", required={"plant"}, optional={"name", "description", "sampling", "sensor"})
+    _keys(raw, "", required={"plant"}, optional={"name", "description", "sampling", "sensor", "controller"})
     name = raw.get("name", "empc")
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,31}", name):
         raise ConfigError(f"name: must be a C identifier of at most 32 characters, got {name!r}")
@@ -134,7 +137,12 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     sensor = _sensor(_table(raw.get("sensor", {}), "sensor"), plant, params, model, h)
     if model == "nutrunner":  # keep the parameter table the one source of truth
         params = params.with_values({"Ts": Ts, "delay": sensor.delay}, field="sampling")
-    return Config(name, model, plant, params, operator, float(Ts), float(h), sensor, source, digest, raw)
+    controller = None
+    if "controller" in raw:
+        from .config_controller import parse_controller
+        controller = parse_controller(raw["controller"], model, plant, params, ConfigError)
+    return Config(name, model, plant, params, operator, float(Ts), float(h), sensor, source, digest, raw,
+                  controller)
 
 
 # --------------------------------------------------------------------------- helpers
