@@ -162,22 +162,84 @@ class _Explorer:
         self.n_qp = 0
 
     # ------------------------------------------------------------ QP oracle
-    def qp_active_set(self, t):
-        """Solve the LDP at t with DAQP.  Returns the strictly active set or None if infeasible."""
+    def qp_active_set(self, t, warm=None):
+        """Solve the LDP at t with DAQP and return its strictly active set.
+
+        ``warm`` (an active set, e.g. of the region next door) seeds DAQP's working
+        set.  DAQP can cycle at heavily degenerate points; it is then retried
+        cold and with the constraints in random orders.  Returns the active set,
+        ``None`` if infeasible, or ``"failed"``.
+        """
         self.n_qp += 1
-        d = self.Dbar[:, :self.p] @ t + self.Dbar[:, self.p]
         if self.mk == 0:
             return ()
-        x, _, flag, info = daqp.solve(np.eye(self.n), np.zeros(self.n), self.M, d,
-                                      np.full(self.mk, -_INF), primal_tol=1e-11, iter_limit=10000)
-        if flag < 0:
+        d = self.Dbar[:, :self.p] @ t + self.Dbar[:, self.p]
+        bl = np.full(self.mk, -_INF)
+        I = np.eye(self.n)
+        z0 = np.zeros(self.n)
+        attempts = []
+        if warm:
+            sense = np.zeros(self.mk, dtype=np.intc)
+            sense[list(warm)] = 1
+            attempts.append((None, sense))
+        attempts.append((None, None))
+        attempts += [(self.rng.permutation(self.mk), None) for _ in range(3)]
+        for perm, sense in attempts:
+            if perm is None:
+                M, dd = self.M, d
+            else:
+                M, dd = self.M[perm], d[perm]
+            if sense is None:
+                x, _, flag, info = daqp.solve(I, z0, M, dd, bl, primal_tol=1e-11)
+            else:
+                x, _, flag, info = daqp.solve(I, z0, M, dd, bl, sense, primal_tol=1e-11)
             if flag == -1:
                 return None
+            if flag < 0:
+                continue
+            lam = np.asarray(info["lam"])
+            if perm is not None:
+                lam_full = np.empty(self.mk)
+                lam_full[perm] = lam
+                lam = lam_full
+            lmax = max(np.abs(lam).max(), 1e-300)
+            S = np.flatnonzero(lam > 1e-10 * max(lmax, 1e-6 * self.dscale))
+            return tuple(int(i) for i in S)
+        return self._qp_active_set_ipm(d)
+
+    def _qp_active_set_ipm(self, d):
+        """Fallback when DAQP cycles: Clarabel for u*, then a basic multiplier by NNLS.
+
+        The LDP optimum u* is unique; on the constraints tight at u* the
+        nonnegative least-squares problem ``min ‖M_Tᵀλ + u*‖, λ ≥ 0`` returns a
+        basic (linearly independent) multiplier whose support is the active set.
+        """
+        import clarabel
+        import scipy.sparse as sp
+        from scipy.optimize import nnls
+        self.n_ipm = getattr(self, "n_ipm", 0) + 1
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = 1e-12
+        st.presolve_enable = False
+        solver = clarabel.DefaultSolver(sp.identity(self.n, format="csc"), np.zeros(self.n),
+                                        sp.csc_matrix(self.M), d, [clarabel.NonnegativeConeT(self.mk)], st)
+        r = solver.solve()
+        name = str(r.status)
+        if "Infeasible" in name:
+            return None
+        if name not in ("Solved", "AlmostSolved"):
             return "failed"
-        lam = np.asarray(info["lam"])
-        lmax = max(np.abs(lam).max(), 1e-300)
-        S = np.flatnonzero(lam > 1e-10 * max(lmax, 1e-6 * self.dscale))
-        return tuple(int(i) for i in S)
+        u = np.array(r.x)
+        sl = d - self.M @ u
+        T = np.flatnonzero(sl <= 1e-7 * max(1.0, np.linalg.norm(u)))
+        if T.size == 0:
+            return ()
+        lam, res = nnls(self.M[T].T, -u)
+        if res > 1e-6 * max(1.0, np.linalg.norm(u)):
+            return "failed"
+        S = T[lam > 1e-10 * max(lam.max(), 1e-300)]
+        return tuple(sorted(int(i) for i in S))
 
     # --------------------------------------------------------- region data
     def region(self, AS):
@@ -363,7 +425,7 @@ class _Explorer:
         rows = np.array(sorted(facets), dtype=np.intp)
         return self.record(data, rows), neighbours
 
-    def neighbour_at(self, c, r, nrm, box_ok=True):
+    def neighbour_at(self, c, r, nrm, warm=None):
         """Optimal active set just beyond the facet point c (normal nrm)."""
         infeasible = 0
         tries = 0
@@ -380,7 +442,7 @@ class _Explorer:
                 if np.any(self.TE @ t_out > self.Te + 1e-12):
                     infeasible += 1
                     continue
-                S = self.qp_active_set(t_out)
+                S = self.qp_active_set(t_out, warm)
                 if S is None:
                     infeasible += 1
                     continue
@@ -427,7 +489,7 @@ class _Explorer:
                 c, r = _lp.chebyshev(PEf, Pef, eq_row=nrm, eq_rhs=off)
             if r <= self.tol_facet:
                 continue
-            res = self.neighbour_at(c, r, nrm)
+            res = self.neighbour_at(c, r, nrm, data["AS"])
             if res == "infeasible":
                 # the facet lies on the boundary of the feasible parameter set
                 continue
@@ -696,7 +758,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     elapsed = time.perf_counter() - t_start
     stats = dict(seconds=elapsed, regions=len(regions), queued=len(queue),
                  lps_daqp=_lp.LPStats.daqp - lp0[0] + extra[0], lps_highs=_lp.LPStats.highs - lp0[1] + extra[1],
-                 qp_solves=ex.n_qp, degenerate_facets=extra[2], unresolved_facets=extra[3],
+                 qp_solves=ex.n_qp, qp_ipm_fallbacks=getattr(ex, "n_ipm", 0), degenerate_facets=extra[2], unresolved_facets=extra[3],
                  zero_rows=ex.n_zero_rows, duplicate_rows=ex.n_duplicate_rows, workers=int(workers))
     if status != "complete":
         warnings.warn(f"mpQP exploration stopped early ({status}): {len(regions)} regions kept, "
