@@ -72,9 +72,6 @@ def main(argv=None) -> int:
     ap.add_argument("--no-c", action="store_true", help="use the Python fixed/float32 models only")
     args = ap.parse_args(argv)
     design = nutrunner_observer()
-    # at most 6 switches in these runs (the two-step at 300 rpm has snug, stop, unstick, stop,
-    # stiffen): the bound is computed for that many
-    eb = error_bound(design, max_switches=6)
     clib = None
     if not args.no_c:
         from empc.observer.cbuild import CObserver, CompilerNotFound, build_c_observer
@@ -99,6 +96,9 @@ def main(argv=None) -> int:
             x32, _ = replay(FloatObserver(design, np.float32, rec.initial_mode), rec)
             src = "Python model"
         lag = lagged_error(design, rec)
+        # the bound for runs with as many mode switches as this one
+        n_sw = sum(len(r) for r in rec.resets)
+        eb = error_bound(design, max_switches=n_sw)
         modes = np.array([design.mode_index(m) for m in rec.mode])
         keep = np.ones(len(modes), bool)
         for k, r in enumerate(rec.resets):
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
             cells = [f"{np.sqrt(np.mean(lag[lsel, j] ** 2)):.3g}" for j in range(7)]
             print("| R/T, no delay compensation (x̂ₖ₋ₐ|ₖ₋ₐ) | " + f"{lsel.sum()} | " + " | ".join(cells) + " |")
         print(f"\nFixed point ({src}) and float32 ({src}) against float64; saturation flags: "
-              f"{sum(1 for s in st if s & 1)}\n")
+              f"{sum(1 for s in st if s & 1)}; bound for runs with ≤ {n_sw} switches\n")
         print("| mode | state | max abs err q31 | bound | ratio | SNR q31 [dB] | SNR f32 [dB] |")
         print("|---|---|---|---|---|---|---|")
         for q in sorted(set(modes.tolist())):

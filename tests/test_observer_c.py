@@ -139,6 +139,17 @@ def test_snr_at_least_60_db_per_state(design, replays):
         snr_f = _snr_by_state(design, r, "xc32")
         assert min(snr_q.values()) >= 60.0, snr_q
         assert min(snr_f.values()) >= 60.0, snr_f
+        # fixed point: also per mode and state (where the state is not identically ~0)
+        for q in set(r["modes"].tolist()):
+            sel = r["modes"] == q
+            md = design.modes[q]
+            for j, name in enumerate(md.state_names):
+                ref = r["x64"][sel, j]
+                if np.sqrt(np.mean(ref ** 2)) < 1e-6 * md.x_range[j]:
+                    continue
+                e = r["xf"][sel, j] - ref
+                snr = 10 * np.log10(np.sum(ref ** 2) / max(np.sum(e ** 2), 1e-300))
+                assert snr >= 80.0, (md.name, name, snr)
 
 
 def _bad_sequence(design, n=120, seed=0):
