@@ -48,7 +48,7 @@ def problem_set(quick: bool, stretch: bool):
         probs.append((f"chain of masses, {nu} input{'s' if nu > 1 else ''}, N={N}",
                       lambda nu=nu, N=N: chain_of_masses(2, nu, N)))
     rnd = [(2, 5, 10), (3, 8, 20)] if quick else [(2, 5, 10), (3, 8, 20), (4, 10, 25), (5, 12, 30),
-                                                   (6, 15, 40)]
+                                                   (6, 10, 15), (6, 15, 20)]
     for p, n, m in rnd:
         probs.append((f"random p={p} n={n} m={m}", lambda p=p, n=n, m=m: random_mpqp(p, n, m, seed=0)))
     probs.append(("nutrunner Hp=60 (p=9 n=3 m=29)", lambda: nutrunner("hp60")))
@@ -75,11 +75,21 @@ def _ppopt_child(prob_arrays, algo, conn):
                                 a["B"])
             sol = solve_mpqp(prog, getattr(mpqp_algorithm, algo))
             dt = time.perf_counter() - t0
-        conn.send(("ok", len(sol.critical_regions), dt))
+        conn.send(("ok", len(sol.critical_regions), dt, _distinct_laws([(cr.A, cr.b) for cr in sol.critical_regions])))
     except Exception as exc:  # report, never hide
         conn.send(("error", repr(exc)[:300], 0.0))
     finally:
         conn.close()
+
+
+def _distinct_laws(laws):
+    """Number of distinct affine laws z = Kθ + k (rounded to 1e-7 relative)."""
+    keys = set()
+    for K, k in laws:
+        v = np.concatenate([np.ravel(K), np.ravel(k)])
+        sc = max(1.0, np.abs(v).max())
+        keys.add(tuple(np.round(v / sc, 7)))
+    return len(keys)
 
 
 def run_ppopt(prob, algo, timeout):
@@ -103,7 +113,7 @@ def run_ppopt(prob, algo, timeout):
     if res is None:
         return dict(status="timeout", regions=None, seconds=time.perf_counter() - t0)
     if res[0] == "ok":
-        return dict(status="ok", regions=res[1], seconds=res[2])
+        return dict(status="ok", regions=res[1], seconds=res[2], laws=res[3])
     return dict(status="error", regions=None, seconds=None, error=res[1])
 
 
@@ -118,6 +128,7 @@ def run_empc(prob, time_limit=None, n_verify=10_000, workers=1):
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
     return dict(regions=len(sol.regions), seconds=dt, status=sol.status, stats=sol.stats, report=rep,
+                laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
                 verify_seconds=time.perf_counter() - t1, warnings=[str(x.message) for x in w])
 
 
@@ -155,6 +166,8 @@ def main():
     ap.add_argument("--algos", default="combinatorial_graph,geometric",
                     help="PPOPT algorithms to run (fastest completed one is compared), comma-separated")
     ap.add_argument("--no-ppopt", action="store_true", help="run empc only")
+    ap.add_argument("--all-algos", action="store_true",
+                    help="run every PPOPT algorithm even after the first one timed out")
     ap.add_argument("--only", default="", help="substring filter on problem names")
     ap.add_argument("--n-verify", type=int, default=10_000)
     ap.add_argument("--stretch-time", type=float, default=1800.0)
@@ -170,6 +183,11 @@ def main():
         probs = [p for p in probs if "thesis" in p[0]]
     if args.only:
         probs = [p for p in probs if args.only in p[0]]
+    # warm-up: first-call costs (imports, HiGHS/Qhull/Clarabel initialisation) out of the timings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _w = random_mpqp(3, 5, 10, seed=99)
+        verify(_w, solve(_w), n_samples=50)
     rows = []
     for label, make in probs:
         prob = make()
@@ -188,6 +206,9 @@ def main():
         pp = {}
         if not args.no_ppopt and not stretch:
             for a in algos:
+                if pp and all(v["status"] == "timeout" for v in pp.values()) and not args.all_algos:
+                    pp[a] = dict(status="skipped", regions=None, seconds=None)
+                    continue
                 pp[a] = run_ppopt(prob, a, args.timeout)
                 print(f"   PPOPT {a}: {pp[a]}", flush=True)
         rows.append((label, prob, e, pp))
@@ -195,25 +216,73 @@ def main():
     write_report(rows, args, algos)
 
 
+STRETCH_BEGIN = "<!-- stretch-begin -->"
+STRETCH_END = "<!-- stretch-end -->"
+
+
+def stretch_section(rows, args):
+    cmd = "python benchmarks/mpqp_vs_ppopt.py " + " ".join(sys.argv[1:])
+    out = [STRETCH_BEGIN, "## Stretch case: thesis-size nutrunner", "",
+           f"Run {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} by `{cmd.strip()}` "
+           f"(empc only, time limit {args.stretch_time:.0f} s; PPOPT found 1,261 regions in 5 minutes "
+           "according to the problem's notes, not re-run here).", ""]
+    for label, prob, e, pp in rows:
+        if "thesis" not in label:
+            continue
+        if e is None:
+            out.append(f"- {label}: empc raised an error (see the log)")
+            continue
+        r = e["report"]
+        st = e["stats"]
+        out.append(f"- {label}: **{e['regions']} regions** in {e['seconds']:.0f} s, status `{e['status']}` "
+                   f"({'complete' if e['status'] == 'complete' else 'partial: ' + str(st.get('queued')) + ' optimal active sets still queued'}); "
+                   f"{st.get('lps_daqp')} DAQP LPs, {st.get('lps_highs')} HiGHS LPs, "
+                   f"{st.get('degenerate_facets')} degenerate facets resolved geometrically.")
+        out.append(f"  Verification ({r.n_samples} samples in the feasible bounding box): max rel. error "
+                   f"{r.max_rel_error:.1e}, uncovered {r.n_uncovered} / {r.n_feasible} feasible samples"
+                   f"{' (expected for a partial partition)' if e['status'] != 'complete' else ''}, "
+                   f"overlap conflicts {r.n_overlap_conflicts}.")
+    out.append(STRETCH_END)
+    return "\n".join(out)
+
+
 def write_report(rows, args, algos):
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    old = out.read_text() if out.exists() else ""
+    old_stretch = ""
+    if STRETCH_BEGIN in old and STRETCH_END in old:
+        old_stretch = old[old.index(STRETCH_BEGIN):old.index(STRETCH_END) + len(STRETCH_END)]
+    if args.stretch_only:
+        sec = stretch_section(rows, args)
+        text = old.replace(old_stretch, sec) if old_stretch else (old.rstrip() + "\n\n" + sec + "\n")
+        out.write_text(text)
+        print(sec)
+        print(f"wrote {out}")
+        return
     cmd = "python benchmarks/mpqp_vs_ppopt.py " + " ".join(sys.argv[1:])
     lines = ["# mpQP benchmark: empc vs PPOPT", "",
              f"Generated {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} by `{cmd.strip()}`.", "",
              f"Machine: {machine()}.", "",
              "empc and PPOPT run sequentially in the same invocation on the same problems. "
              f"PPOPT runs in a killable subprocess per algorithm with a {args.timeout:.0f} s timeout "
-             f"(algorithms tried: {', '.join(algos)}; the fastest completed run is compared, its region "
-             "count is the one shown, the others are listed in the last column). "
+             f"(algorithms tried: {', '.join(algos)}; when the first one timed out the others were skipped; "
+             "the fastest completed run is compared and its region count is the one shown). "
              "PPOPT time includes building its `MPQP_Program` (which removes redundant constraints). "
-             "empc time is `empc.mpqp.solve` (single process); verification (Clarabel at random θ, "
-             f"{args.n_verify} samples; for the nutrunner problems in the bounding box of the feasible "
-             "parameter set) is not included.", "",
-             "| problem | p | n | m | regions empc | regions PPOPT | s empc | s PPOPT | speed-up | "
+             "empc time is `empc.mpqp.solve` (single process). "
+             "'laws' is the number of distinct affine laws z = Kθ + k: PPOPT sometimes returns the same "
+             "region twice (active sets 𝒜 and 𝒜 ∪ {i} with i weakly active), which counts as two regions "
+             "but one law. Verification (not timed): Clarabel at "
+             f"{args.n_verify} random θ (for the nutrunner problems in the bounding box of the feasible "
+             "parameter set), error relative to max(1, max|z|).", "",
+             "| problem | p | n | m | regions empc (laws) | regions PPOPT (laws) | s empc | s PPOPT | speed-up | "
              "max rel. err | uncovered / feasible samples | PPOPT runs |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     ratios_100 = []
     ratios_all = []
     for label, prob, e, pp in rows:
+        if "thesis" in label:
+            continue
         ok = {a: v for a, v in pp.items() if v["status"] == "ok"}
         best = min(ok.items(), key=lambda kv: kv[1]["seconds"]) if ok else None
         runs = "; ".join(f"{a}: " + (f"{v['regions']} in {v['seconds']:.3g} s" if v["status"] == "ok"
@@ -229,35 +298,37 @@ def write_report(rows, args, algos):
             ratios_all.append(ratio)
             if max(best[1]["regions"], e["regions"]) >= 100:
                 ratios_100.append(ratio)
-            pr_regions, pr_s, rat = str(best[1]["regions"]), fmt_s(best[1]["seconds"]), f"{ratio:.0f}×" if ratio >= 10 else f"{ratio:.1f}×"
-        elif pp and all(v["status"] == "timeout" for v in pp.values()):
+            pr_regions = f"{best[1]['regions']} ({best[1]['laws']})"
+            pr_s = fmt_s(best[1]["seconds"])
+            rat = f"{ratio:.0f}×" if ratio >= 10 else f"{ratio:.1f}×"
+        elif pp and any(v["status"] == "timeout" for v in pp.values()):
             pr_regions, pr_s, rat = "timeout", f"> {args.timeout:.0f}", f"> {args.timeout / es:.0f}×"
         else:
             pr_regions, pr_s, rat = "—", "—", "—"
-        status = "" if e["status"] == "complete" else f" ({e['status']})"
-        lines.append(f"| {label} | {prob.p} | {prob.n} | {prob.m} | {e['regions']}{status} | {pr_regions} | "
-                     f"{fmt_s(es)} | {pr_s} | {rat} | {r.max_rel_error:.1e} | {r.n_uncovered} / {r.n_feasible} | "
-                     f"{runs} |")
+        status = "" if e["status"] == "complete" else f", {e['status']}"
+        lines.append(f"| {label} | {prob.p} | {prob.n} | {prob.m} | {e['regions']} ({e['laws']}{status}) | "
+                     f"{pr_regions} | {fmt_s(es)} | {pr_s} | {rat} | {r.max_rel_error:.1e} | "
+                     f"{r.n_uncovered} / {r.n_feasible} | {runs} |")
     lines.append("")
     if ratios_all:
         lines.append(f"Median speed-up over all problems PPOPT finished: {np.median(ratios_all):.1f}× "
                      f"(min {min(ratios_all):.1f}×, max {max(ratios_all):.0f}×).")
     if ratios_100:
-        lines.append(f"Median speed-up over problems with ≥ 100 regions: {np.median(ratios_100):.1f}× "
-                     f"({len(ratios_100)} problems, min {min(ratios_100):.1f}×).")
+        lines.append(f"Median speed-up over problems with ≥ 100 regions that PPOPT finished: "
+                     f"{np.median(ratios_100):.1f}× ({len(ratios_100)} problems, min {min(ratios_100):.1f}×).")
     lines.append("")
     for label, prob, e, pp in rows:
         if e and e["warnings"]:
             lines.append(f"- {label}: warnings: " + "; ".join(e["warnings"]))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if out.exists() and (args.only or args.stretch_only):
-        # append a section instead of overwriting the full table
-        with open(out, "a") as fh:
-            fh.write("\n\n## Partial run\n\n" + "\n".join(lines[2:]) + "\n")
-    else:
-        out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    text = "\n".join(lines) + "\n"
+    if any("thesis" in r[0] for r in rows):
+        text += "\n" + stretch_section(rows, args) + "\n"
+    elif old_stretch:
+        text += "\n" + old_stretch + "\n"
+    if args.only:
+        text = (old.rstrip() + "\n\n## Partial run\n\n" + "\n".join(lines[2:]) + "\n") if old else text
+    out.write_text(text)
+    print(text)
     print(f"wrote {out}")
 
 
