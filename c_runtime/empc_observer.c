@@ -37,12 +37,22 @@ uint16_t empc_obs_off_now(uint8_t nx_max, uint8_t ny, uint8_t nu, uint8_t delay)
     return obs_layout(nx_max, ny, nu, delay).en;
 }
 
-/* A header/table pair is usable when the indices are in range and the memory fits. */
-static int hdr_ok(uint8_t n_modes, uint8_t delay, uint16_t mem_len, uint16_t need,
-                  const empc_obs_hdr_t *h)
+/* A header/table pair is usable when the indices (modes and reset tags) are in range and the
+ * memory fits: a corrupted header can then never index outside the tables. */
+static int hdr_ok(uint8_t n_modes, uint8_t n_resets, uint8_t delay, uint16_t mem_len,
+                  uint16_t need, const empc_obs_hdr_t *h)
 {
-    return delay <= EMPC_OBS_MAX_DELAY && mem_len >= need && h->mode < n_modes &&
-           h->mode_delayed < n_modes;
+    uint8_t j;
+    if (delay > EMPC_OBS_MAX_DELAY || mem_len < need || h->mode >= n_modes ||
+        h->mode_delayed >= n_modes) {
+        return 0;
+    }
+    for (j = 0u; j < delay; ++j) {
+        if (h->tag[j] < -1 || (h->tag[j] >= 0 && (uint8_t)h->tag[j] >= n_resets)) {
+            return 0;
+        }
+    }
+    return 1;
 }
 
 /* ================================================================ fixed point */
@@ -51,7 +61,7 @@ static int hdr_ok(uint8_t n_modes, uint8_t delay, uint16_t mem_len, uint16_t nee
 
 static int table_q31_ok(const empc_obs_q31_table_t *t, const empc_obs_hdr_t *h)
 {
-    return hdr_ok(t->n_modes, t->delay, t->mem_len, empc_obs_mem_len(TQ_ARGS), h);
+    return hdr_ok(t->n_modes, t->n_resets, t->delay, t->mem_len, empc_obs_mem_len(TQ_ARGS), h);
 }
 
 static void copy_q31(q31_t *dst, const q31_t *src, uint16_t n)
@@ -78,6 +88,27 @@ empc_status_t empc_obs_init_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h
     h->status = EMPC_STATUS_OK;
     for (i = 0u; i < t->mem_len; ++i) {
         mem[i] = 0;
+    }
+    return EMPC_STATUS_OK;
+}
+
+empc_status_t empc_obs_set_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h, q31_t *mem,
+                               const q31_t *x, const q31_t *e)
+{
+    const obs_layout_t LY = obs_layout(TQ_ARGS);
+    if (!table_q31_ok(t, h)) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    if (h->mode != h->mode_delayed) {
+        return EMPC_STATUS_BAD_ARG; /* a switch is still travelling through the delay */
+    }
+    if (x != 0) {
+        copy_q31(mem + LY.xp, x, t->modes[h->mode].nx);
+        copy_q31(mem + LY.xc, x, t->modes[h->mode].nx);
+    }
+    if (e != 0) {
+        copy_q31(mem + LY.e, e, t->ny);
+        copy_q31(mem + LY.en, e, t->ny);
     }
     return EMPC_STATUS_OK;
 }
@@ -247,7 +278,7 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 static int table_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
 {
-    return hdr_ok(t->n_modes, t->delay, t->mem_len, empc_obs_mem_len(TQ_ARGS), h);
+    return hdr_ok(t->n_modes, t->n_resets, t->delay, t->mem_len, empc_obs_mem_len(TQ_ARGS), h);
 }
 
 static void copy_f32(float *dst, const float *src, uint16_t n)
@@ -302,6 +333,27 @@ empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
     h->status = EMPC_STATUS_OK;
     for (i = 0u; i < t->mem_len; ++i) {
         mem[i] = 0.0f;
+    }
+    return EMPC_STATUS_OK;
+}
+
+empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                               const float *x, const float *e)
+{
+    const obs_layout_t LY = obs_layout(TQ_ARGS);
+    if (!table_f32_ok(t, h)) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    if (h->mode != h->mode_delayed) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    if (x != 0) {
+        copy_f32(mem + LY.xp, x, t->modes[h->mode].nx);
+        copy_f32(mem + LY.xc, x, t->modes[h->mode].nx);
+    }
+    if (e != 0) {
+        copy_f32(mem + LY.e, e, t->ny);
+        copy_f32(mem + LY.en, e, t->ny);
     }
     return EMPC_STATUS_OK;
 }

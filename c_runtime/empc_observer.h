@@ -96,6 +96,13 @@ empc_status_t empc_obs_init_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h
                                 uint8_t mode);
 
 /**
+ * @brief Set the delayed prior to x (nx of the current mode) and the offsets to e (ny);
+ *        either may be NULL (unchanged). Refused (BAD_ARG) while a switch is in the delay.
+ */
+empc_status_t empc_obs_set_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h, q31_t *mem,
+                               const q31_t *x, const q31_t *e);
+
+/**
  * @brief Correct with the reading y and return the current estimate.
  * @param[in]     t     table
  * @param[in,out] h     header
@@ -172,6 +179,9 @@ typedef struct {
 /** @brief Float32 variant of empc_obs_init_q31. */
 empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 uint8_t mode);
+/** @brief Float32 variant of empc_obs_set_q31. */
+empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                               const float *x, const float *e);
 /** @brief Float32 variant of empc_obs_step_q31 (same validity rules and status bits). */
 empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 const float *y, float *xhat);

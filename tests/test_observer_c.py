@@ -16,7 +16,7 @@ import pytest
 from empc.codegen.observer import render_observer
 from empc.observer.analysis import error_bound
 from empc.observer.cbuild import CObserver, CompilerNotFound, build_c_observer, compile_strict, find_compiler
-from empc.observer.fixed import FixedObserver, quantise_design
+from empc.observer.fixed import FixedObserver, to_q31
 from empc.observer.nutrunner import nutrunner_observer
 from empc.observer.reference import STATUS, FloatObserver
 from empc.observer.scenario import replay, run_nutrunner
@@ -218,6 +218,35 @@ def test_bad_reset_requests_change_nothing(design, clib):
     assert bytes(clib.ffi.buffer(c.state)) == snap2
 
 
+@pytest.mark.parametrize("variant", ["q31", "f32"])
+def test_initial_estimate_and_offset_can_be_set(design, clib, records, variant):
+    rec = records[0]
+    x0 = np.array([10.0, 3.0, 200.0, 0.05, 5.0, 0.02, 0.5])
+    e0 = np.array([0.0, 0.0, 0.0, 0.0, 0.25])
+    if variant == "q31":
+        py = FixedObserver(design, None, "R_slack")
+        X0 = to_q31(x0, py.tab.modes[0].x_exp)
+        E0 = to_q31(e0, py.tab.y_exp)
+        py.init("R_slack", X0, E0)
+        conv = py.u_to_q31
+    else:
+        py = FloatObserver(design, np.float32, "R_slack")
+        X0, E0 = x0.astype(np.float32), e0.astype(np.float32)
+        py.init("R_slack", X0, E0)
+        conv = None
+    c = CObserver(clib, variant, "R_slack")
+    assert c.set(X0, E0) == 0
+    short = dataclasses.replace(rec, y=rec.y[:400], u=rec.u[:400], resets=rec.resets[:400])
+    a, sa = replay(py, short, convert_u=conv)
+    b, sb = replay(c, short, convert_u=conv)
+    assert np.array_equal(np.nan_to_num(a, nan=-1.0), np.nan_to_num(b, nan=-1.0)) and sa == sb
+    # refused while a switch is still inside the delay window
+    c2 = CObserver(clib, variant, "R_slack")
+    c2.step(np.zeros(5))
+    assert c2.reset_status(design.reset_index("snug_slack")) == 0
+    assert c2.set(None, E0) == STATUS["BAD_ARG"]
+
+
 def test_corrupted_header_is_refused(design, clib):
     c = CObserver(clib, "f32", "R_slack")
     # the header is the state's first member and its mode its first byte
@@ -225,6 +254,11 @@ def test_corrupted_header_is_refused(design, clib):
     assert c.mode == 200
     st = clib.fn("step", "f32")(c.state, c._y, c._x)
     assert st == STATUS["BAD_ARG"]
+    # a reset tag outside the table is refused too (it would index past the resets)
+    c = CObserver(clib, "q31", "R_slack")
+    clib.ffi.buffer(c.state)[2:3] = bytes([100])       # tag[0] = 100
+    assert clib.fn("step", "q31")(c.state, c._y, c._x) == STATUS["BAD_ARG"]
+    assert clib.fn("input", "q31")(c.state, c._x) == STATUS["BAD_ARG"]
 
 
 def test_rounding_helpers_match_python(clib):

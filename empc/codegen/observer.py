@@ -4,7 +4,7 @@ Output files (for observer name ``obs``):
 
 * ``obs.h`` — sizes, mode/reset indices, the caller-owned state structs
   ``obs_q31_state_t`` / ``obs_f32_state_t`` and the API
-  ``obs_init_{q31,f32}``, ``obs_step_*``, ``obs_reset_*``, ``obs_input_*``, ``obs_offset_*``,
+  ``obs_init_{q31,f32}``, ``obs_set_*``, ``obs_step_*``, ``obs_reset_*``, ``obs_input_*``, ``obs_offset_*``,
   ``obs_mode_*``;
 * ``obs.c`` — the ``static const`` tables (fixed-width types) and the glue calling
   ``c_runtime/empc_observer.c``;
@@ -161,6 +161,7 @@ def observer_cdef(design: ObserverDesign) -> str:
         T = "q31_t" if v == "q31" else "float"
         lines += [
             f"empc_status_t {n}_init_{v}({n}_{v}_state_t *s, uint8_t mode);",
+            f"empc_status_t {n}_set_{v}({n}_{v}_state_t *s, const {T} *x, const {T} *e);",
             f"empc_status_t {n}_step_{v}({n}_{v}_state_t *s, const float *y, {T} *xhat);",
             f"empc_status_t {n}_reset_{v}({n}_{v}_state_t *s, uint8_t reset, {T} *xhat);",
             f"empc_status_t {n}_input_{v}({n}_{v}_state_t *s, const {T} *u);",

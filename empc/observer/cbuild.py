@@ -158,6 +158,13 @@ class CObserver:
         self.status |= st
         return self._out(self._nx())
 
+    def set(self, x=None, e=None) -> int:
+        """Set the delayed prior and/or the offsets (``empc_obs_set_*``); returns the status."""
+        ffi = self.c.ffi
+        cx = ffi.NULL if x is None else ffi.new(f"{self._T}[]", [int(v) if self.variant == "q31" else float(v) for v in x])
+        ce = ffi.NULL if e is None else ffi.new(f"{self._T}[]", [int(v) if self.variant == "q31" else float(v) for v in e])
+        return int(self.c.fn("set", self.variant)(self.state, cx, ce))
+
     def reset_status(self, k: int) -> int:
         """Raw reset call by index (for bad-argument tests); returns the status."""
         return int(self.c.fn("reset", self.variant)(self.state, k, self._x))
