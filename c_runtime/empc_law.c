@@ -93,6 +93,11 @@ empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *thet
             break;
         }
     }
+    for (i = 0u; i < p; ++i) {
+        /* theta_c becomes the offset from the law's centre (the clamped value is not needed
+         * after the feasibility check) */
+        theta_c[i] -= law->law_center[(uint32_t)leaf * p + i];
+    }
     for (i = 0u; i < law->n_out; ++i) {
         const float32_t *row = law->law + ((uint32_t)leaf * law->n_out + i) * w;
         float32_t v = empc_law_dot_f32(row, theta_c, p) + row[p];

@@ -44,7 +44,8 @@ typedef struct {
     const float32_t *u_safe;      /**< [n_u] output for a non-finite parameter */
     const float32_t *plane;       /**< [n_planes][p + 1] rows [a | b] */
     const float32_t *feas;        /**< [n_feas][p + 1] rows [g | h]: feasible iff g.theta <= h */
-    const float32_t *law;         /**< [n_laws][n_u][p + 1] rows [K | k] */
+    const float32_t *law;         /**< [n_laws][n_u][p + 1] rows [K | k_c] */
+    const float32_t *law_center;  /**< [n_laws][p] c: u = K (theta - c) + k_c */
     const uint16_t *node_index;   /**< [n_nodes] hyperplane (inner node) or law (leaf) */
     const uint16_t *node_jump;    /**< [n_nodes] offset of the first child, 0 for a leaf */
 } empc_law_f32_t;
@@ -83,13 +84,17 @@ typedef struct {
  *
  * @param[in]  law        tables
  * @param[in]  theta      [p] parameter (physical units)
- * @param[out] theta_c    [p] workspace: the clamped parameter (must not alias theta)
+ * @param[out] theta_c    [p] workspace (must not alias theta); on return the clamped
+ *                        parameter minus the centre of the law used
  * @param[out] u          [n_u] saturated output
  * @param[out] law_index  law used (EMPC_LAW_NONE if none); may be NULL
  * @return status bits (see the file comment)
  *
- * Arithmetic: float32 dot products accumulated in float32 in index order (compile without
- * -ffast-math: the NaN test must stay).
+ * Arithmetic: float32 dot products accumulated in float32 in index order. Each law is
+ * evaluated about its own centre c (the middle of its regions), u = K (theta - c) + k_c, so the
+ * terms are of the size of the law's change over its regions rather than of K theta: laws
+ * with large gains on large parameters (a spring torque from two angles) would otherwise
+ * lose digits to cancellation. Compile without -ffast-math (the NaN test must stay).
  */
 empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *theta,
                                 float32_t *theta_c, float32_t *u, uint16_t *law_index);

@@ -75,11 +75,19 @@ def di5(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def hp60(tmp_path_factory):
-    sol = _solve(nutrunner("hp60"))
-    pwa = simplify(sol)
+    """The nutrunner tightening MPC (Hp = 60, Hc = 2) in physical units through CondensedMPC."""
+    from empc.models.nutrunner import OUTPUT_NAMES
+    from empc.models.nutrunner_mpc import design_model, tightening_spec
+    spec, model = tightening_spec(variant="hp60"), design_model()
+    cm = condense(spec, model, OUTPUT_NAMES)
+    sol = _solve(cm.mpqp)
+    pwa = simplify(sol, cm)
     tree = build_tree(pwa)
     fx = quantise_tree(tree)
-    return Case(sol, pwa, tree, fx, build_c_law(tree, tmp_path_factory.mktemp("law_hp60"), "hp60", fixed=fx))
+    clib = build_c_law(tree, tmp_path_factory.mktemp("law_hp60"), "nut", fixed=fx)
+    case = Case(sol, pwa, tree, fx, clib, cm, spec, model)
+    case.outputs = OUTPUT_NAMES
+    return case
 
 
 def _box_points(case, n, seed, spread=0.0):
@@ -188,17 +196,22 @@ def test_infeasible_parameters_are_flagged_in_c(di5):
     np.testing.assert_array_equal(((sq & STATUS_FALLBACK) > 0)[far], ~feas[far])
 
 
-def test_nutrunner_c_matches_python_on_the_regions(hp60):
+def test_three_way_nutrunner_on_the_regions(hp60):
+    assert hp60.pwa.theta_names[-2:] == ("i_ref_prev", "r")
+    np.testing.assert_array_equal(hp60.tree.u_max, [80.0])
     Th = region_samples(hp60.pwa, 90, seed=5)
     assert Th.shape[0] >= 10_000
     U_py, law_py, st_py = hp60.tree.evaluate_batch(Th)
     assert np.all(st_py == 0)
+    cm = hp60.cmpc
+    U_qp = np.array([cm.first_move(th, solve_condensed(cm, th)[0]) for th in Th])
+    assert np.abs(U_py - U_qp).max() < 1e-6 * 80
     U_c, law_c, st_c = hp60.c.eval_f32(Th)
-    scale = np.abs(U_py).max()
-    assert _rel(U_c, U_py, scale) < 1e-4
+    assert _rel(U_c, U_py, 80.0) < 1e-4
     np.testing.assert_array_equal(st_c, st_py)
-    z = hp60.sol.evaluate_batch(Th)[:, 0]
-    assert np.abs(U_py[:, 0] - z).max() <= 1e-7 * hp60.pwa.law_scale()[0]
+    for th, u_py in zip(Th[::4000], U_py[::4000]):  # 1.5 s a solve at Hp = 60
+        u_cvx, _ = solve_direct(hp60.spec, hp60.model, th, hp60.outputs)
+        assert abs(u_cvx[0, 0] - u_py[0]) < 1e-4 * 80
 
 
 @pytest.mark.parametrize("bad", [[np.nan, 0.0, 0.0], [0.0, np.inf, 0.0], [0.0, 0.0, -np.inf]])
@@ -293,3 +306,24 @@ def test_missing_compiler_is_an_error_not_a_pass(mpc, tmp_path, monkeypatch):
     monkeypatch.delenv("CC", raising=False)
     with pytest.raises(CompilerNotFound):
         build_c_law(mpc.tree, tmp_path, "nocc")
+
+
+def test_generated_sources_cross_compile_for_cortex_m4f(mpc, tmp_path):
+    import shutil
+    import subprocess
+    cc = shutil.which("arm-none-eabi-gcc")
+    if cc is None:  # a test that needs a compiler fails without one
+        pytest.fail("arm-none-eabi-gcc not found (apt-get install gcc-arm-none-eabi)")
+    out = mpc.c.out_dir
+    for src in sorted(out.glob("*.c")):
+        obj = tmp_path / (src.stem + ".o")
+        r = subprocess.run([cc, *STRICT_FLAGS, "-Os", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard",
+                            "-mfpu=fpv4-sp-d16", "-I", str(out), "-c", str(src), "-o", str(obj)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        nm = subprocess.run([shutil.which("arm-none-eabi-nm") or "arm-none-eabi-nm", str(obj)],
+                            capture_output=True, text=True)
+        assert nm.returncode == 0, nm.stderr
+        # no writable data (tables in flash), no heap, no stdio
+        assert not re.search(r" [dDbB] ", nm.stdout), nm.stdout
+        assert not re.search(r"\b(malloc|free|printf|puts)\b", nm.stdout)

@@ -87,7 +87,7 @@ def _context(tree: LawTree, name: str, formats, fixed: FixedLaw | None) -> dict:
     nj = _array(arrays, "uint16_t", f"{pre}_node_jump", tree.node_jump, "u16")
     inputs = dict(name=name, formats=list(formats), theta_min=tree.theta_min, theta_max=tree.theta_max,
                   planes=tree.planes, node_index=tree.node_index, node_jump=tree.node_jump,
-                  K=tree.K, k=tree.k, feas=tree.feas, feas_tol=tree.feas_tol,
+                  K=tree.K, k=tree.k, law_center=tree.law_center, feas=tree.feas, feas_tol=tree.feas_tol,
                   u_min=np.nan_to_num(tree.u_min, posinf=_F32_MAX, neginf=-_F32_MAX),
                   u_max=np.nan_to_num(tree.u_max, posinf=_F32_MAX, neginf=-_F32_MAX),
                   u_safe=tree.u_safe)
@@ -95,7 +95,8 @@ def _context(tree: LawTree, name: str, formats, fixed: FixedLaw | None) -> dict:
         q = f"{pre}_f32"
         feas = tree.feas.copy()
         feas[:, -1] += tree.feas_tol
-        law = np.concatenate([tree.K, tree.k[:, :, None]], axis=2)
+        kc = np.einsum("lij,lj->li", tree.K, tree.law_center) + tree.k
+        law = np.concatenate([tree.K, kc[:, :, None]], axis=2)
         ptrs = [_array(arrays, "float32_t", f"{q}_theta_min", tree.theta_min, "f32"),
                 _array(arrays, "float32_t", f"{q}_theta_max", tree.theta_max, "f32"),
                 _array(arrays, "float32_t", f"{q}_u_min", tree.u_min, "f32"),
@@ -103,7 +104,8 @@ def _context(tree: LawTree, name: str, formats, fixed: FixedLaw | None) -> dict:
                 _array(arrays, "float32_t", f"{q}_u_safe", tree.u_safe, "f32"),
                 _array(arrays, "float32_t", f"{q}_plane", tree.planes, "f32"),
                 _array(arrays, "float32_t", f"{q}_feas", feas, "f32"),
-                _array(arrays, "float32_t", f"{q}_law", law, "f32"), ni, nj]
+                _array(arrays, "float32_t", f"{q}_law", law, "f32"),
+                _array(arrays, "float32_t", f"{q}_law_center", tree.law_center, "f32"), ni, nj]
         tables.append(dict(ctype="empc_law_f32_t", name=q, sizes=sizes, pointers=ptrs))
     if "q31" in formats:
         fx = fixed

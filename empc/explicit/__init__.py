@@ -7,9 +7,10 @@
 
 from .simplify import (Budget, BudgetExceededError, PiecewiseAffineLaw, clip_saturated,
                        first_move_law, law_distance, merge_laws, simplify)
+from .fixed import FixedLaw, quantise_tree
 from .tree import (LawTree, TreeStats, build_tree, NO_LAW, STATUS_CLAMPED, STATUS_FALLBACK,
                    STATUS_MEAS_NAN)
 
 __all__ = ["Budget", "BudgetExceededError", "PiecewiseAffineLaw", "clip_saturated",
            "first_move_law", "law_distance", "merge_laws", "simplify", "LawTree", "TreeStats",
-           "build_tree", "NO_LAW", "STATUS_CLAMPED", "STATUS_FALLBACK", "STATUS_MEAS_NAN"]
+           "build_tree", "FixedLaw", "quantise_tree", "NO_LAW", "STATUS_CLAMPED", "STATUS_FALLBACK", "STATUS_MEAS_NAN"]

@@ -3,7 +3,8 @@
 Formats
 -------
 Parameter :math:`j` is the q31 integer :math:`X_j` with :math:`\\theta_j = X_j 2^{E_j-31}`,
-:math:`2^{E_j} > \\max(|\\theta_{\\min,j}|, |\\theta_{\\max,j}|)`; output :math:`i` is
+:math:`2^{E_j} \\ge \\max(|\\theta_{\\min,j}|, |\\theta_{\\max,j}|)` (the box is rounded inward, so a
+bound of exactly :math:`2^{E_j}` becomes :math:`2^{31}-1`); output :math:`i` is
 :math:`U_i` with :math:`u_i = U_i 2^{F_i-31}`, :math:`2^{F_i}` above the output bounds and
 above the largest value any law takes on its own regions (so nominal samples never hit the
 q31 saturation).
@@ -52,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import box_map, to_t, vertices
-from .tree import NO_LAW, STATUS_CLAMPED, STATUS_FALLBACK, LawTree
+from .tree import STATUS_CLAMPED, STATUS_FALLBACK, LawTree
 
 __all__ = ["FixedLaw", "quantise_tree", "rnd", "rshift_round", "STATUS_SATURATED", "Q31_MAX"]
 
@@ -75,11 +76,14 @@ def rshift_round(acc, k):
     return np.where(acc < 0, -r, r)
 
 
-def _exp_above(m: float) -> int:
-    """Smallest integer E with 2^E > m (m > 0)."""
+def _exp_above(m: float, strict: bool = True) -> int:
+    """Smallest integer E with 2^E > m (``strict``) or 2^E >= m (m > 0)."""
     if not (m > 0 and math.isfinite(m)):
         raise ValueError(f"range must be positive and finite, got {m!r}")
-    return int(math.floor(math.log2(m))) + 1
+    E = int(math.floor(math.log2(m))) + 1
+    if not strict and 2.0 ** (E - 1) >= m:
+        E -= 1
+    return E
 
 
 def _ro(a):
@@ -218,10 +222,10 @@ def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None) -> FixedLaw:
     pwa = tree.pwa
     mth = np.maximum(np.abs(tree.theta_min), np.abs(tree.theta_max))
     if theta_exp is None:
-        E = np.array([_exp_above(m) for m in mth], np.int64)
+        E = np.array([_exp_above(m, strict=False) for m in mth], np.int64)
     else:
         E = np.asarray(theta_exp, np.int64).ravel()
-        if E.shape != (p,) or np.any(2.0 ** E <= mth):
+        if E.shape != (p,) or np.any(2.0 ** E < mth):
             raise ValueError(f"theta_exp must be ({p},) with 2^E above the box magnitudes {mth}, got {theta_exp!r}")
     # the largest value each output takes on the regions of its law
     c, s = box_map(tree.theta_min, tree.theta_max)

@@ -106,7 +106,8 @@ class TreeStats:
 
     @staticmethod
     def compute(p, n_u, n_regions, n_laws, depth, n_nodes, n_leaves, n_planes, n_feas):
-        f32 = 4 * (2 * p + 3 * n_u + (n_planes + n_feas) * (p + 1) + n_laws * n_u * (p + 1)) + 4 * n_nodes
+        f32 = 4 * (2 * p + 3 * n_u + (n_planes + n_feas) * (p + 1) + n_laws * (n_u * (p + 1) + p)) \
+            + 4 * n_nodes
         q31 = (4 * (2 * p + 3 * n_u) + (n_planes + n_feas) * (4 * p + 8)
                + n_laws * n_u * (4 * p + 8 + 1) + 4 * n_nodes)
         return TreeStats(n_regions, n_laws, depth, n_nodes, n_leaves, n_planes, n_feas, p, n_u,
@@ -128,6 +129,9 @@ class LawTree:
         See the module docstring.
     K, k : (L, n_u, p), (L, n_u) arrays
         Unique laws.
+    law_center : (L, p) array
+        Middle of the bounding box of each law's regions; the float32 runtime evaluates
+        ``K (θ - c) + (K c + k)`` to keep the terms small (same value in exact arithmetic).
     feas : (F, p+1) array
         Feasibility rows ``[g | h]``: θ is feasible when ``g·θ <= h + feas_tol`` for all rows.
     feas_tol : float
@@ -146,6 +150,7 @@ class LawTree:
     node_jump: np.ndarray
     K: np.ndarray
     k: np.ndarray
+    law_center: np.ndarray
     feas: np.ndarray
     feas_tol: float
     u_min: np.ndarray
@@ -155,7 +160,8 @@ class LawTree:
     pwa: PiecewiseAffineLaw = field(compare=False, repr=False)
 
     def __post_init__(self):
-        for name in ("theta_min", "theta_max", "planes", "K", "k", "feas", "u_min", "u_max", "u_safe"):
+        for name in ("theta_min", "theta_max", "planes", "K", "k", "law_center", "feas", "u_min",
+                     "u_max", "u_safe"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
         for name in ("node_index", "node_jump"):
             v = _ro(getattr(self, name), np.int64)
@@ -335,8 +341,14 @@ def build_tree(pwa: PiecewiseAffineLaw, *, u_safe=None, budget: Budget | None = 
     H = Pt.shape[0]
     # classification: -1 left (a t <= b), +1 right, 0 straddling / unknown
     cls = np.zeros((R, H), dtype=np.int8)
+    lo = np.full((pwa.n_laws, p), np.inf)
+    hi = np.full((pwa.n_laws, p), -np.inf)
     for i, (Et, et, ct) in enumerate(regions):
         V = vertices(Et, et, ct)
+        Vb = ct[None, :] if V is None else V
+        l = pwa.region_law[i]
+        lo[l] = np.minimum(lo[l], Vb.min(axis=0))
+        hi[l] = np.maximum(hi[l], Vb.max(axis=0))
         if V is not None and H:
             vals = V @ Pt[:, :-1].T - Pt[:, -1]
             cls[i] = np.where(vals.max(axis=0) <= tol_vertex, -1,
@@ -453,12 +465,13 @@ def build_tree(pwa: PiecewiseAffineLaw, *, u_safe=None, budget: Budget | None = 
     g_th, h_th = to_theta(feas_t[:, :-1], feas_t[:, -1], c, s)
     if max(len(used_planes), feas_t.shape[0]) > UINT16_MAX:
         raise BudgetExceededError("more than 65535 hyperplanes or feasibility rows (uint16 count)")
+    law_center = c + s * np.where(np.isfinite(lo), (lo + hi) / 2.0, 0.0)
     stats = TreeStats.compute(p, nu, R, pwa.n_laws, depth_max, len(nodes_index), n_leaves,
                               len(used_planes), feas_t.shape[0])
     budget.check("max_bytes", stats.bytes_f32)
     return LawTree(theta_min=pwa.theta_min, theta_max=pwa.theta_max,
                    planes=np.hstack([a_th, b_th[:, None]]), node_index=node_index,
-                   node_jump=node_jump, K=pwa.K, k=pwa.k,
+                   node_jump=node_jump, K=pwa.K, k=pwa.k, law_center=law_center,
                    feas=np.hstack([g_th, h_th[:, None]]), feas_tol=float(feas_tol),
                    u_min=pwa.u_min, u_max=pwa.u_max, u_safe=u_safe, stats=stats, pwa=pwa)
 
