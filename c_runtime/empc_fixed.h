@@ -32,6 +32,10 @@ typedef struct {
  * @param[in] acc  accumulator
  * @param[in] k    right shift, 0..62 (larger values are treated as 62)
  * @return the rounded value (|result| <= 2^63 - 1)
+ *
+ * Scaling and overflow: computed on the unsigned magnitude as (m >> k) + ((m >> (k-1)) & 1),
+ * which equals floor((m + 2^(k-1)) / 2^k) without overflow; INT64_MIN is defined (clamped to
+ * -(2^63 - 1) for k = 0). No shift of a negative value.
  */
 q63_t empc_rshift_round_q63(q63_t acc, uint8_t k);
 
@@ -43,7 +47,10 @@ q63_t empc_rshift_round_q63(q63_t acc, uint8_t k);
 q31_t empc_sat_q31(q63_t v, empc_status_t *st);
 
 /**
- * @brief Saturating a + b - c in q31_t (computed exactly in 64 bits).
+ * @brief Saturating a + b - c in q31_t.
+ *
+ * Scaling and overflow: all three in the same format; the sum is exact in 64 bits and
+ * saturated once (EMPC_STATUS_SATURATED).
  */
 q31_t empc_add3_sat_q31(q31_t a, q31_t b, q31_t c, empc_status_t *st);
 

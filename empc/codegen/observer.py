@@ -70,9 +70,9 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
     P = name
     arrays += [
         dict(ctype="int8_t", name=f"{P}_y_exp", values=list(tab.y_exp), fmt="i32"),
-        dict(ctype="float", name=f"{P}_y_scale", values=[2.0 ** (31 - e) for e in tab.y_exp], fmt="f32"),
-        dict(ctype="float", name=f"{P}_y_lo", values=list(ms.lo), fmt="f32"),
-        dict(ctype="float", name=f"{P}_y_hi", values=list(ms.hi), fmt="f32"),
+        dict(ctype="float32_t", name=f"{P}_y_scale", values=[2.0 ** (31 - e) for e in tab.y_exp], fmt="f32"),
+        dict(ctype="float32_t", name=f"{P}_y_lo", values=list(ms.lo), fmt="f32"),
+        dict(ctype="float32_t", name=f"{P}_y_hi", values=list(ms.hi), fmt="f32"),
         dict(ctype="int8_t", name=f"{P}_u_exp", values=list(tab.u_exp), fmt="i32"),
     ]
     qmodes, fmodes = [], []
@@ -87,7 +87,7 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         for fld, mat in (("Phi", md.Phi), ("Gamma", md.Gamma), ("gamma", md.gamma), ("C", md.C),
                          ("D", md.D), ("L", md.L)):
             nm = f"{pre}_{fld}_f32"
-            farrays.append(dict(ctype="float", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
+            farrays.append(dict(ctype="float32_t", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
             fm_[fld] = nm
         fmodes.append(fm_)
     qresets, fresets = [], []
@@ -99,7 +99,7 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         fr_ = dict(source=rs.source, target=rs.target, comment=rs.name)
         for fld, mat in (("R", rs.R), ("Re", rs.R_e), ("r", rs.r), ("E", rs.E), ("Ee", rs.E_e), ("s", rs.s)):
             nm = f"{pre}_{fld}_f32"
-            farrays.append(dict(ctype="float", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
+            farrays.append(dict(ctype="float32_t", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
             fr_[fld] = nm
         fresets.append(fr_)
     fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "f32": c_float32}

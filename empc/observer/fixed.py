@@ -131,7 +131,13 @@ class AffineQ31:
     out_exp: tuple[int, ...]
 
     def apply(self, IN: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Bit-exact evaluation; returns ``(OUT, saturated)``."""
+        """Bit-exact evaluation (``empc_affine_q31``); returns ``(OUT, saturated)``.
+
+        Scaling and overflow: ``IN`` are Q31 values in ``in_exp``; the products ``F·IN`` are
+        exact int64 (|·| < 2^62) and their sum with ``B`` stays within ±2^62 by the table
+        bound, so the int64 accumulator cannot overflow; one rounding (half away from zero)
+        by ``rsh`` and one symmetric saturation at the end give Q31 values in ``out_exp``.
+        """
         acc = self.F @ np.asarray(IN, np.int64) + self.B
         return saturate(rshift_round(acc, self.rsh))
 
@@ -280,6 +286,13 @@ class FixedObserver:
         return Y, valid, st
 
     def step(self, y) -> np.ndarray:
+        """Correct with float32 readings ``y`` and return the current estimate (Q31).
+
+        Scaling and overflow: readings are converted by :meth:`measure`; ``ŷ``, ``Lν`` and each
+        prediction step are :class:`AffineQ31` operators; the innovation ``Y − Ŷ − e`` and the
+        correction ``x⁻ + Lν`` are exact int64 sums saturated once. Any saturation sets
+        ``STATUS["SATURATED"]`` in :attr:`status`.
+        """
         d, tab = self.design, self.tab
         Y, valid, st = self.measure(y)
         M = tab.modes[self.mode_delayed]
@@ -308,6 +321,11 @@ class FixedObserver:
         return x
 
     def reset(self, name: str, X) -> np.ndarray:
+        """Apply reset ``name`` to the Q31 estimate ``X`` and schedule it for the delayed filter.
+
+        Scaling and overflow: the map and the offset are :class:`AffineQ31` operators on
+        ``[X; e_now]`` (source-mode and channel exponents in, target-mode/channel out).
+        """
         d = self.design
         k = d.reset_index(name)
         rs = self.tab.resets[k]
@@ -333,6 +351,10 @@ class FixedObserver:
         return out
 
     def input(self, U) -> None:
+        """Record the input ``U`` (Q31 in ``u_exp``) and propagate the delayed filter.
+
+        Scaling and overflow: one :class:`AffineQ31` step (plus a tagged reset's two).
+        """
         d, tab = self.design, self.tab
         U = np.asarray(U, np.int64).ravel()
         if U.shape != (d.m,):
