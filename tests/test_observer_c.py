@@ -323,3 +323,26 @@ def test_compiler_really_is_used():
     cc = find_compiler()
     res = subprocess.run([cc, "--version"], capture_output=True, text=True)
     assert res.returncode == 0
+
+
+def test_cross_compiles_for_cortex_m_without_ram_globals(clib, tmp_path):
+    """Strict cross build (Cortex-M4F and M0): all tables land in flash, nothing in .data/.bss."""
+    import shutil
+
+    cc = shutil.which("arm-none-eabi-gcc")
+    size = shutil.which("arm-none-eabi-size")
+    if cc is None or size is None:
+        pytest.fail("arm-none-eabi-gcc/-size not found: the target build cannot be checked")
+    targets = (("-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-O2"),
+               ("-mcpu=cortex-m0", "-mthumb", "-Os"))
+    for flags in targets:
+        for src in sorted(clib.out_dir.glob("*.c")):
+            obj = tmp_path / (src.stem + flags[0][6:] + ".o")
+            res = subprocess.run([cc, "-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", *flags,
+                                  "-I", str(clib.out_dir), "-c", str(src), "-o", str(obj)],
+                                 capture_output=True, text=True)
+            assert res.returncode == 0, res.stderr
+            out = subprocess.run([size, str(obj)], capture_output=True, text=True, check=True).stdout
+            text, data, bss = (int(v) for v in out.splitlines()[1].split()[:3])
+            assert data == 0 and bss == 0, (src.name, flags, out)
+            assert text > 0
