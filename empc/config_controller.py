@@ -41,6 +41,11 @@ class PhaseSpec:
     references : tuple of float
         Run-time values of the MPC's reference parameters, in ``mpc.references`` order.
     state_names : tuple of str
+    observer_Qw : tuple of float or None
+        Diagonal process-noise covariance per sample of this phase's observer mode
+        (``None``: the built-in model's default).
+    observer_x_range : tuple of float or None
+        State magnitude bounds for the fixed-point observer (``None``: default).
     """
 
     name: str
@@ -49,6 +54,8 @@ class PhaseSpec:
     mpc: MPCSpec
     references: tuple[float, ...]
     state_names: tuple[str, ...]
+    observer_Qw: tuple[float, ...] | None = None
+    observer_x_range: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,8 @@ class SwitchSpec:
     R: np.ndarray
     r: np.ndarray
     name: str
+    E: np.ndarray | None = None
+    s: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -172,7 +181,7 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,23}", pname):
             raise fail(f"{w}: phase names must be C identifiers of at most 24 characters")
         praw = table(praw, w)
-        keys(praw, w, required=("model", "mpc"), optional=("operator", "references"))
+        keys(praw, w, required=("model", "mpc"), optional=("operator", "references", "observer"))
         operator = praw.get("operator", "slack" if plant_model == "nutrunner" else "")
         try:
             A, B, C, D, snames = phase_model(plant_model, plant, params, praw["model"], operator, w)
@@ -193,7 +202,22 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
             if not r.lower <= val <= r.upper:
                 raise fail(f"{w}.references.{r.name}: {val!r} is outside its box [{r.lower}, {r.upper}]")
             refs.append(val)
-        phases.append(PhaseSpec(pname, praw["model"], operator, mpc, tuple(refs), tuple(snames)))
+        obs = table(praw.get("observer", {}), f"{w}.observer")
+        keys(obs, f"{w}.observer", optional=("Qw", "x_range"))
+        vecs = {}
+        for key in ("Qw", "x_range"):
+            if key in obs:
+                val = obs[key]
+                if not isinstance(val, list) or len(val) != len(snames):
+                    raise fail(f"{w}.observer.{key}: must be a list of {len(snames)} numbers, got {val!r}")
+                vals = tuple(num(x, f"{w}.observer.{key}[{i}]") for i, x in enumerate(val))
+                if any(x < 0 for x in vals) or (key == "x_range" and any(x <= 0 for x in vals)):
+                    raise fail(f"{w}.observer.{key}: entries must be {'> 0' if key == 'x_range' else '≥ 0'}, got {val!r}")
+                vecs[key] = vals
+            elif plant_model != "nutrunner":
+                raise fail(f"{w}.observer.{key}: missing (required for a linear plant)")
+        phases.append(PhaseSpec(pname, praw["model"], operator, mpc, tuple(refs), tuple(snames),
+                                vecs.get("Qw"), vecs.get("x_range")))
     byname = {p.name: p for p in phases}
     initial = c["initial_phase"]
     if initial not in byname:
@@ -206,7 +230,7 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
     for i, s in enumerate(sw_raw):
         w = f"controller.switches[{i}]"
         s = table(s, w)
-        keys(s, w, required=("from", "to", "guard"), optional=("reset", "name"))
+        keys(s, w, required=("from", "to", "guard"), optional=("reset", "name", "offset"))
         src, dst = s["from"], s["to"]
         for key, val in (("from", src), ("to", dst)):
             if val not in byname:
@@ -254,7 +278,21 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
         for name in reset:
             if name not in tp.state_names:
                 raise fail(f"{w}.reset.{name}: {name!r} is not a state of phase {dst!r}")
-        switches.append(SwitchSpec(src, dst, tuple(conds), R, r, str(s.get("name", f"{src}->{dst}"))))
+        off = table(s.get("offset", {}), f"{w}.offset")
+        E = np.zeros((len(plant.output_names), len(snames)))
+        so = np.zeros(len(plant.output_names))
+        for name, text in off.items():
+            if name not in plant.output_names:
+                raise fail(f"{w}.offset.{name}: {name!r} is not an output ({', '.join(plant.output_names)})")
+            if not isinstance(text, str):
+                text = repr(num(text, f"{w}.offset.{name}"))
+            try:
+                aff = parse_affine(text, snames, consts, f"{w}.offset.{name}")
+            except ValueError as exc:
+                raise fail(str(exc)) from None
+            k = plant.output_names.index(name)
+            E[k], so[k] = aff.vector(snames), aff.const
+        switches.append(SwitchSpec(src, dst, tuple(conds), R, r, str(s.get("name", f"{src}->{dst}")), E, so))
     max_regions = integer(c.get("max_regions", 20000), "controller.max_regions")
     max_bytes = integer(c.get("max_table_bytes", 256 * 1024), "controller.max_table_bytes")
     time_limit = num(c.get("time_limit", 600.0), "controller.time_limit")

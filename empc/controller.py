@@ -25,7 +25,7 @@ from .hybrid import LinearCondition, TimerCondition
 from .mpc import CondensedMPC, solve_condensed
 from .sim import Sample
 
-__all__ = ["Phase", "PhaseSwitch", "HybridMPC", "OnlineLaw", "STATUS_CLAMPED", "STATUS_INFEASIBLE"]
+__all__ = ["Phase", "PhaseSwitch", "HybridMPC", "OnlineLaw", "SolutionLaw", "STATUS_CLAMPED", "STATUS_INFEASIBLE"]
 
 STATUS_CLAMPED = 1 << 5
 STATUS_INFEASIBLE = 1 << 6
@@ -43,6 +43,21 @@ class OnlineLaw:
 
     def __call__(self, theta_phys: np.ndarray) -> tuple[np.ndarray | None, int]:
         z, _ = solve_condensed(self.cmpc, theta_phys)
+        if z is None:
+            return None, STATUS_INFEASIBLE
+        return self.cmpc.first_move(theta_phys, z), 0
+
+
+class SolutionLaw:
+    """The explicit solution of the condensed mpQP evaluated in Python (point location by
+    the solver's region list). Outside every region (infeasible θ): ``None`` and
+    :data:`STATUS_INFEASIBLE`."""
+
+    def __init__(self, cmpc: CondensedMPC, solution):
+        self.cmpc, self.solution = cmpc, solution
+
+    def __call__(self, theta_phys: np.ndarray) -> tuple[np.ndarray | None, int]:
+        z = self.solution.evaluate(self.cmpc.scale_theta(theta_phys))
         if z is None:
             return None, STATUS_INFEASIBLE
         return self.cmpc.first_move(theta_phys, z), 0

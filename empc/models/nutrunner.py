@@ -329,3 +329,18 @@ def sensor(p: ParameterTable = NUTRUNNER_PARAMETERS,
     return Sensor(tuple(outputs), v.delay if delay else 0.0,
                   tuple(std[o] if noise else 0.0 for o in outputs),
                   tuple(qnt.get(o, 0.0) for o in outputs))
+
+
+def absolute_state(sample, p: ParameterTable = NUTRUNNER_PARAMETERS) -> np.ndarray:
+    """The true plant state of a :class:`empc.sim.Sample` in absolute coordinates.
+
+    The plant's T and S modes count θ from snug and φ shifted by −N θ_snug; a full-state
+    controller sees θ from engagement and the physical motor angle instead, and applies its
+    own resets (as an observer-based one does).
+    """
+    x = np.array(sample.x, dtype=float)
+    if not sample.mode.startswith("R_"):
+        v = p.v
+        x[THETA] += v.theta_snug
+        x[PHI] += v.N * v.theta_snug
+    return x

@@ -1,0 +1,285 @@
+"""``empc build``: config → MPC per phase → mpQP → explicit law → C.
+
+Stages (each a plain function over frozen dataclasses):
+
+1. :func:`design_phase` — discretise the phase's design model at ``Ts`` (exact ZOH),
+   condense its MPC into a scaled mpQP (:func:`empc.mpc.condense`) and solve it
+   (:func:`empc.mpqp.solve`) within the config's region budget and time limit; an
+   incomplete partition is an error (:class:`BuildError`), never a silent result.
+2. :func:`explicit_law` — keep the first move, merge equal laws, clip saturated regions
+   and build the point-location tree (:mod:`empc.explicit`), within the byte budget;
+3. :func:`design_controller_observer` — one steady-state Kalman mode per phase, with the
+   measurement delay and the switches' resets (:mod:`empc.observer`);
+4. :func:`build` — render the C (:mod:`empc.codegen.controller`), a ``build.json``
+   description, and write the folder atomically: a failed build leaves no output.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import Config
+from .config_controller import PhaseSpec, phase_model
+from .discretise import DiscreteModel, discretise
+from .mpc import CondensedMPC, condense
+from .mpqp import solve
+from .mpqp.solution import MPQPSolution
+
+__all__ = ["BuildError", "PhaseDesign", "design_phase", "design_phases", "python_controller",
+           "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts"]
+
+
+class BuildError(RuntimeError):
+    """A build cannot be completed (budget exceeded, infeasible everywhere, ...)."""
+
+
+@dataclass(frozen=True)
+class PhaseDesign:
+    """One phase after stage 1.
+
+    Attributes
+    ----------
+    spec : PhaseSpec
+    model : DiscreteModel
+        The ZOH design model at ``Ts``.
+    cmpc : CondensedMPC
+        The condensed MPC (scaled mpQP and the maps back).
+    solution : MPQPSolution
+        The complete explicit solution of the mpQP.
+    solve_seconds : float
+        Wall time of the mpQP solve.
+    """
+
+    spec: PhaseSpec
+    model: DiscreteModel
+    cmpc: CondensedMPC
+    solution: MPQPSolution
+    solve_seconds: float
+
+
+def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> PhaseDesign:
+    """Stage 1 for one phase (see the module docstring)."""
+    ctl = cfg.controller
+    A, B, C, D, names = phase_model(cfg.model, cfg.plant, cfg.params, phase.model, phase.operator,
+                                    f"controller.phases.{phase.name}")
+    model = discretise(A, B, C, D, cfg.Ts, state_names=names)
+    try:
+        cmpc = condense(phase.mpc, model, cfg.plant.output_names)
+    except ValueError as exc:
+        raise BuildError(f"controller.phases.{phase.name}.mpc: {exc}") from None
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            sol = solve(cmpc.mpqp, max_regions=ctl.max_regions, time_limit=ctl.time_limit, progress=progress)
+        except ValueError as exc:
+            raise BuildError(f"controller.phases.{phase.name}: the mpQP cannot be solved: {exc}") from None
+    seconds = time.perf_counter() - t0
+    status = getattr(sol, "status", "complete")
+    if status != "complete":
+        limit = {"max_regions": f"controller.max_regions = {ctl.max_regions}",
+                 "time_limit": f"controller.time_limit = {ctl.time_limit:g} s"}.get(status, status)
+        raise BuildError(f"controller.phases.{phase.name}: the mpQP solver stopped at {limit} with "
+                         f"{len(sol.regions)} regions; the partition is incomplete. Shorten the horizon, "
+                         f"use fewer moves or fewer constrained steps, or raise the budget.")
+    for w in caught:
+        if "gap" in str(w.message) or "could not be resolved" in str(w.message):
+            raise BuildError(f"controller.phases.{phase.name}: {w.message}")
+    return PhaseDesign(phase, model, cmpc, sol, seconds)
+
+
+def design_phases(cfg: Config, progress: bool = False) -> tuple[PhaseDesign, ...]:
+    """Stage 1 for every phase of ``cfg.controller``."""
+    if cfg.controller is None:
+        raise BuildError(f"{cfg.source}: no [controller] section; nothing to build")
+    return tuple(design_phase(cfg, p, progress) for p in cfg.controller.phases)
+
+
+
+
+def python_controller(cfg: Config, designs: tuple[PhaseDesign, ...], law: str = "explicit",
+                      state_source=None):
+    """The Python reference controller (:class:`empc.controller.HybridMPC`) of a build.
+
+    Parameters
+    ----------
+    law : {"explicit", "online"}
+        Evaluate each phase's explicit solution, or solve its QP online (DAQP).
+    state_source : callable, optional
+        ``sample -> x`` in the initial phase's coordinates; default: the full plant state
+        in absolute coordinates for the nutrunner, the plant state otherwise.
+    """
+    from .controller import HybridMPC, OnlineLaw, Phase, PhaseSwitch, SolutionLaw
+
+    if law not in ("explicit", "online"):
+        raise ValueError(f"law: must be 'explicit' or 'online', got {law!r}")
+    phases = []
+    for d in designs:
+        inp = d.spec.mpc.inputs
+        f = SolutionLaw(d.cmpc, d.solution) if law == "explicit" else OnlineLaw(d.cmpc)
+        phases.append(Phase(d.spec.name, f, d.cmpc.theta_min_phys, d.cmpc.theta_max_phys,
+                            len(d.spec.state_names), d.spec.references,
+                            np.array([i.lower for i in inp]), np.array([i.upper for i in inp])))
+    switches = [PhaseSwitch(s.source, s.target, s.conditions, s.R, s.r, s.name) for s in cfg.controller.switches]
+    if state_source is None:
+        if cfg.model == "nutrunner":
+            from .models.nutrunner import absolute_state
+            state_source = lambda s: absolute_state(s, cfg.params)  # noqa: E731
+        else:
+            state_source = lambda s: np.asarray(s.x, float)  # noqa: E731
+    return HybridMPC(phases, switches, cfg.controller.initial, state_source, len(cfg.plant.input_names))
+
+
+def explicit_law(d: PhaseDesign, max_bytes: int | None = None):
+    """Stage 2: the phase's explicit first-move law as a point-location tree."""
+    from .explicit import Budget, BudgetExceededError, build_tree, simplify
+
+    budget = Budget(max_bytes=max_bytes)
+    try:
+        pwa = simplify(d.solution, d.cmpc, clip=True, budget=budget)
+        return build_tree(pwa, budget=budget)
+    except BudgetExceededError as exc:
+        raise BuildError(f"controller.phases.{d.spec.name}: {exc} (controller.max_table_bytes)") from None
+
+
+def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
+    """Stage 3: one observer mode per phase, resets from the controller's switches.
+
+    The measured channels are the config's sensor outputs, with its delay; σ is the sensor
+    noise (the quantisation step/√12 for a noiseless quantised channel).
+    """
+    from .observer import MeasurementSpec, ModeSpec, ResetSpec, design_observer
+
+    sen = cfg.sensor
+    idx = [cfg.plant.output_names.index(o) for o in sen.outputs]
+    sigma = []
+    for o, sd, q in zip(sen.outputs, sen.noise_std, sen.quantum):
+        s = sd if sd > 0 else (q / np.sqrt(12.0) if q > 0 else 0.0)
+        if s <= 0:
+            raise BuildError(f"sensor.noise_std.{o}: the observer needs a noise level > 0 (or a quantum)")
+        sigma.append(s)
+    if cfg.model == "nutrunner":
+        from .observer import nutrunner as on
+        base = on.nutrunner_measurement(cfg.params)
+        lo = tuple(base.lo[base.names.index(o)] for o in sen.outputs)
+        hi = tuple(base.hi[base.names.index(o)] for o in sen.outputs)
+        boxes = on.operating_boxes(cfg.params)
+    else:
+        lo, hi, boxes = tuple(-1e6 for _ in idx), tuple(1e6 for _ in idx), None
+    meas = MeasurementSpec(tuple(sen.outputs), tuple(sigma), lo, hi, sen.delay)
+    modes = []
+    for d in designs:
+        sp = d.spec
+        A, B, C, D, names = phase_model(cfg.model, cfg.plant, cfg.params, sp.model, sp.operator,
+                                        f"controller.phases.{sp.name}")
+        if cfg.model == "nutrunner":
+            from .observer import nutrunner as on
+            Qw = sp.observer_Qw or tuple(on.default_qw(sp.model))
+            xr = sp.observer_x_range or (on.NUTRUNNER_S_RANGE if sp.model == "S" else on.NUTRUNNER_X_RANGE)
+            oper = boxes[sp.model]
+        else:
+            Qw, xr, oper = sp.observer_Qw, sp.observer_x_range, None
+        modes.append(ModeSpec(sp.name, A, B, np.asarray(C)[idx], np.asarray(D)[idx], np.asarray(Qw),
+                              tuple(xr), tuple(names), None, oper))
+    resets = []
+    for sw in cfg.controller.switches:
+        E = None if sw.E is None else sw.E[idx]
+        s = None if sw.s is None else sw.s[idx]
+        resets.append(ResetSpec(sw.name, sw.source, sw.target, sw.R, sw.r, E, s))
+    u_range = tuple(max(abs(i.lower), abs(i.upper)) for i in designs[0].spec.mpc.inputs)
+    try:
+        return design_observer(f"{cfg.name}_obs", modes, meas, cfg.Ts, u_range, resets)
+    except ValueError as exc:
+        raise BuildError(f"observer: {exc}") from None
+
+
+@dataclass(frozen=True)
+class BuildResult:
+    """What :func:`build` made.
+
+    Attributes
+    ----------
+    out_dir : Path or None
+    designs : tuple of PhaseDesign
+    trees : tuple of LawTree
+    observer : ObserverDesign
+    files : dict
+        ``{file name: text}`` as written.
+    description : dict
+        The content of ``build.json``.
+    seconds : float
+        Wall time of the build.
+    """
+
+    out_dir: object
+    designs: tuple
+    trees: tuple
+    observer: object
+    files: dict
+    description: dict
+    seconds: float
+
+
+def controller_parts(cfg: Config, designs, trees):
+    """The renderer's view of the phases and switches (see :mod:`empc.codegen.controller`)."""
+    from .codegen.controller import ControllerPhase, ControllerSwitch
+
+    names = [d.spec.name for d in designs]
+    phases = [ControllerPhase(d.spec.name, len(d.spec.state_names), d.spec.references, t)
+              for d, t in zip(designs, trees)]
+    switches = [ControllerSwitch(s.name, names.index(s.source), names.index(s.target), s.conditions)
+                for s in cfg.controller.switches]
+    return phases, switches, names.index(cfg.controller.initial)
+
+
+def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
+    """Run every stage and write the controller folder ``out_dir`` (``None``: do not write)."""
+    import json
+
+    from .codegen.controller import render_controller
+    from .codegen.render import canonical_json
+    from . import __version__
+
+    t0 = time.perf_counter()
+    designs = design_phases(cfg, progress)
+    trees = tuple(explicit_law(d, cfg.controller.max_table_bytes) for d in designs)
+    total = sum(t.stats.bytes_f32 for t in trees)
+    if total > cfg.controller.max_table_bytes:
+        raise BuildError(f"controller.max_table_bytes = {cfg.controller.max_table_bytes}: the laws need "
+                         f"{total} bytes of tables")
+    observer = design_controller_observer(cfg, designs)
+    phases, switches, initial = controller_parts(cfg, designs, trees)
+    try:
+        files = render_controller(cfg.name, phases, switches, observer, cfg.Ts, cfg.sensor.outputs,
+                                  cfg.plant.input_names, initial)
+    except ValueError as exc:
+        raise BuildError(f"code generation: {exc}") from None
+    desc = {
+        "empc_version": __version__, "name": cfg.name, "config_sha256": cfg.digest, "Ts": cfg.Ts,
+        "measured": list(cfg.sensor.outputs), "delay_samples": int(round(cfg.sensor.delay / cfg.Ts)),
+        "inputs": list(cfg.plant.input_names), "initial_phase": cfg.controller.initial,
+        "phases": [{
+            "name": d.spec.name, "model": d.spec.model, "operator": d.spec.operator,
+            "theta": list(d.cmpc.theta_names), "references": list(d.spec.references),
+            "mpqp_size": {"p": d.cmpc.sizes[0], "n": d.cmpc.sizes[1], "m": d.cmpc.sizes[2]},
+            "regions": t.stats.n_regions, "unique_laws": t.stats.n_laws, "tree_depth": t.stats.depth,
+            "tree_nodes": t.stats.n_nodes, "hyperplanes": t.stats.n_planes, "table_bytes": t.stats.bytes_f32,
+            "worst_case_macs": t.stats.macs,
+        } for d, t in zip(designs, trees)],
+        "switches": [{"name": s.name, "from": s.source, "to": s.target,
+                      "guard": [c.text for c in s.conditions]} for s in cfg.controller.switches],
+        "table_bytes_total": total,
+        "files": sorted(files),
+    }
+    files = dict(files)
+    files["build.json"] = json.dumps(json.loads(canonical_json(desc)), indent=2, sort_keys=True) + "\n"
+    out = None
+    if out_dir is not None:
+        from .codegen.render import write_directory
+        out = write_directory(out_dir, files)
+    seconds = time.perf_counter() - t0
+    return BuildResult(out, designs, trees, observer, files, desc, seconds)

@@ -1,0 +1,136 @@
+"""Render a whole hybrid controller: one law per phase, the observer, the supervisor, the glue.
+
+Output files for a controller ``ctl`` with phases ``a``, ``b``:
+
+* ``ctl.h``/``ctl.c`` — the API (``ctl_init``, ``ctl_step`` over the caller-owned
+  ``ctl_state_t``), the supervisor tables and the binding of the observer and the laws
+  (``controller.{h,c}.j2``);
+* ``ctl_a_law.{h,c}``, ``ctl_b_law.{h,c}`` — each phase's explicit law (:mod:`.law`);
+* ``ctl_obs.{h,c}`` — the per-phase observer (:mod:`.observer`);
+* the ``c_runtime`` files, copied verbatim, and ``CMakeSources.txt`` (the C sources, for
+  ``CMakeLists.txt``).
+
+The supervisor's switch ``i`` is the observer's reset ``i`` and phase ``j`` its mode ``j``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..explicit.tree import LawTree
+from ..hybrid import LinearCondition
+from ..observer import ObserverDesign
+from .law import render_law
+from .observer import mem_len, render_observer
+from .render import banner, c_float32, c_ident, environment, runtime_sources
+
+__all__ = ["ControllerPhase", "ControllerSwitch", "render_controller", "controller_cdef",
+           "RUNTIME_FILES", "OP_CODES"]
+
+RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "empc_law.c",
+                 "empc_observer.h", "empc_observer.c", "empc_supervisor.h", "empc_supervisor.c",
+                 "empc_controller.h", "empc_controller.c")
+#: Comparison operators as coded in ``empc_supervisor.h``.
+OP_CODES = {">=": 0, "<=": 1, ">": 2, "<": 3}
+MAX_X, MAX_U, MAX_THETA = 32, 4, 48
+
+
+@dataclass(frozen=True)
+class ControllerPhase:
+    """A phase as the renderer needs it: its name, states, references and law tree."""
+
+    name: str
+    nx: int
+    references: tuple[float, ...]
+    tree: LawTree
+
+
+@dataclass(frozen=True)
+class ControllerSwitch:
+    """A supervisor switch (indices into the phase list)."""
+
+    name: str
+    source: int
+    target: int
+    conditions: tuple
+
+
+def _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cdef=False):
+    nu = len(u_names)
+    for p in phases:
+        if p.nx > MAX_X or p.nx + nu + len(p.references) > MAX_THETA:
+            raise ValueError(f"phase {p.name!r}: {p.nx} states and {len(p.references)} references exceed "
+                             f"the runtime limits (EMPC_CTL_MAX_X = {MAX_X}, EMPC_CTL_MAX_THETA = {MAX_THETA})")
+    if nu > MAX_U:
+        raise ValueError(f"inputs: {nu} exceed EMPC_CTL_MAX_U = {MAX_U}")
+    if not switches:
+        raise ValueError("controller.switches: the supervisor needs at least one switch")
+    conds, weights, sw = [], [], []
+    for s in switches:
+        first = len(conds)
+        n_s = phases[s.source].nx + nu
+        for c in s.conditions:
+            if isinstance(c, LinearCondition):
+                w = np.concatenate([c.wx, c.wu])
+                if w.size != n_s:
+                    raise ValueError(f"switch {s.name!r}: condition {c.text!r} has {w.size} weights, phase needs {n_s}")
+                conds.append(dict(kind=0, op=OP_CODES[c.op], offset=len(weights), rhs=c_float32(c.rhs), text=c.text))
+                weights.extend(c_float32(x) for x in w)
+            else:
+                if c.event != "phase":
+                    raise ValueError(f"switch {s.name!r}: timer on {c.event!r}; the controller has time_in_phase only")
+                conds.append(dict(kind=1, op=OP_CODES[c.op], offset=0, rhs=c_float32(c.duration / Ts),
+                                  text=c.text))
+        if len(conds) - first > 255 or len(weights) > 65535:
+            raise ValueError(f"switch {s.name!r}: too many conditions for the supervisor tables")
+        sw.append(dict(name=s.name, source=s.source, target=s.target, first=first, n_cond=len(conds) - first))
+    if not weights:
+        weights = ["0.0f"]
+    ph = []
+    for p in phases:
+        st = p.tree.stats
+        ph.append(dict(name=p.name, law_name=f"{name}_{p.name}", nx=p.nx,
+                       refs=[c_float32(r) for r in p.references], n_regions=st.n_regions,
+                       n_laws=st.n_laws, depth=st.depth))
+    u_safe = phases[initial].tree.u_safe if hasattr(phases[initial].tree, "u_safe") else np.zeros(nu)
+    inputs = dict(name=name, switches=sw, conditions=conds, weights=weights, phases=ph,
+                  obs=observer.name, Ts=Ts, y=list(y_names), u=list(u_names), initial=initial)
+    return dict(banner=banner(inputs), name=name, NAME=name.upper(), obs_name=observer.name,
+                obs_mem_len=mem_len(observer), phases=ph, switches=sw, conditions=conds, weights=weights,
+                nu=nu, ny=len(y_names), y_names=list(y_names), u_names=list(u_names), initial=initial,
+                Ts_us=f"{Ts * 1e6:g}", delay=observer.delay if hasattr(observer, "delay") else 0,
+                u_safe=[c_float32(v) for v in np.ravel(u_safe)], max_x=MAX_X, max_u=MAX_U,
+                max_theta=MAX_THETA, cdef=cdef)
+
+
+def render_controller(name: str, phases: Sequence[ControllerPhase], switches: Sequence[ControllerSwitch],
+                      observer: ObserverDesign, Ts: float, y_names, u_names, initial: int = 0
+                      ) -> dict[str, str]:
+    """Render every file of the controller folder; returns ``{file name: text}``.
+
+    Deterministic: the same inputs give byte-identical files.
+    """
+    c_ident(name, "name")
+    files: dict[str, str] = {}
+    for p in phases:
+        c_ident(p.name, "phase name")
+        files.update(render_law(p.tree, f"{name}_{p.name}", with_runtime=False))
+    files.update(render_observer(observer, with_runtime=False))
+    ctx = _context(name, phases, switches, observer, Ts, y_names, u_names, initial)
+    env = environment()
+    files[f"{name}.h"] = env.get_template("controller.h.j2").render(**ctx)
+    files[f"{name}.c"] = env.get_template("controller.c.j2").render(**ctx)
+    files.update(runtime_sources(RUNTIME_FILES))
+    sources = sorted(f for f in files if f.endswith(".c"))
+    files["CMakeSources.txt"] = "\n".join(sources) + "\n"
+    return files
+
+
+def controller_cdef(name: str, phases, switches, observer, Ts, y_names, u_names, initial: int = 0) -> str:
+    """cffi ``cdef`` text of the controller API (rendered by the header's template)."""
+    ctx = _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cdef=True)
+    text = environment().get_template("controller.h.j2").render(**ctx)
+    return "\n".join(l for l in text.splitlines() if not l.startswith("#define"))
