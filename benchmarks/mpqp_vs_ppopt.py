@@ -71,11 +71,14 @@ def _ppopt_child(prob_arrays, algo, conn):
         with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
             warnings.simplefilter("ignore")
             t0 = time.perf_counter()
+            c0 = time.process_time()
             prog = MPQP_Program(a["A"], a["b"].reshape(-1, 1), a["f"].reshape(-1, 1), a["F"], a["H"], At, bt,
                                 a["B"])
             sol = solve_mpqp(prog, getattr(mpqp_algorithm, algo))
             dt = time.perf_counter() - t0
-        conn.send(("ok", len(sol.critical_regions), dt, _distinct_laws([(cr.A, cr.b) for cr in sol.critical_regions])))
+            cpu = time.process_time() - c0
+        conn.send(("ok", len(sol.critical_regions), cpu, _distinct_laws([(cr.A, cr.b) for cr in sol.critical_regions]),
+                   dt))
     except Exception as exc:  # report, never hide
         conn.send(("error", repr(exc)[:300], 0.0))
     finally:
@@ -113,7 +116,7 @@ def run_ppopt(prob, algo, timeout):
     if res is None:
         return dict(status="timeout", regions=None, seconds=time.perf_counter() - t0)
     if res[0] == "ok":
-        return dict(status="ok", regions=res[1], seconds=res[2], laws=res[3])
+        return dict(status="ok", regions=res[1], seconds=res[2], laws=res[3], wall=res[4])
     return dict(status="error", regions=None, seconds=None, error=res[1])
 
 
@@ -122,12 +125,14 @@ def run_empc(prob, time_limit=None, n_verify=10_000, workers=1):
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         t0 = time.perf_counter()
+        c0 = time.process_time()
         sol = solve(prob, time_limit=time_limit, workers=workers)
-        dt = time.perf_counter() - t0
+        wall = time.perf_counter() - t0
+        dt = time.process_time() - c0
     t1 = time.perf_counter()
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
-    return dict(regions=len(sol.regions), seconds=dt, status=sol.status, stats=sol.stats, report=rep,
+    return dict(regions=len(sol.regions), seconds=dt, wall=wall, status=sol.status, stats=sol.stats, report=rep,
                 laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
                 verify_seconds=time.perf_counter() - t1, warnings=[str(x.message) for x in w])
 
@@ -270,6 +275,9 @@ def write_report(rows, args, algos):
              "the fastest completed run is compared and its region count is the one shown). "
              "PPOPT time includes building its `MPQP_Program` (which removes redundant constraints). "
              "empc time is `empc.mpqp.solve` (single process). "
+             "**Seconds are CPU seconds of the solving process** (`time.process_time`, all its threads), "
+             "because the 2-core machine was shared with other jobs during the run; PPOPT's timeout is "
+             "wall-clock. "
              "'laws' is the number of distinct affine laws z = Kθ + k: PPOPT sometimes returns the same "
              "region twice (active sets 𝒜 and 𝒜 ∪ {i} with i weakly active), which counts as two regions "
              "but one law. Verification (not timed): Clarabel at "
@@ -302,7 +310,7 @@ def write_report(rows, args, algos):
             pr_s = fmt_s(best[1]["seconds"])
             rat = f"{ratio:.0f}×" if ratio >= 10 else f"{ratio:.1f}×"
         elif pp and any(v["status"] == "timeout" for v in pp.values()):
-            pr_regions, pr_s, rat = "timeout", f"> {args.timeout:.0f}", f"> {args.timeout / es:.0f}×"
+            pr_regions, pr_s, rat = "timeout", f"> {args.timeout:.0f} (wall)", "—"
         else:
             pr_regions, pr_s, rat = "—", "—", "—"
         status = "" if e["status"] == "complete" else f", {e['status']}"

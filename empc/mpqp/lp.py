@@ -198,3 +198,63 @@ def lp_max(cobj, E, e, eq_row=None, eq_rhs=0.0):
     if st == "optimal":
         return x, float(cobj @ x)
     return None, -np.inf
+
+
+class RegionLP:
+    """Chebyshev LPs of one polytope ``{t : E t <= e}`` and of its facets, built once.
+
+    The LP matrix ``[E 1; 0 1]`` is assembled once per region; the facet LP of
+    row ``j`` turns that row into the equality ``E_j t = e_j`` (no radius
+    term) and switches off the rows of its duplicate group by an infinite
+    bound, in place, and restores them afterwards.
+    """
+
+    def __init__(self, E, e, rmax=1.0):
+        m, p = E.shape
+        self.m, self.p = m, p
+        A = np.empty((m + 1, p + 1))
+        A[:m, :p] = E
+        A[:m, p] = 1.0
+        A[m, :p] = 0.0
+        A[m, p] = 1.0
+        self.A = A
+        self.bu = np.append(e, rmax)
+        self.bl = np.full(m + 1, -_INF)
+        self.sense = np.zeros(m + 1, dtype=np.intc)
+        self.c = np.zeros(p + 1)
+        self.c[p] = -1.0
+
+    def _solve(self):
+        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl)
+        if flag == 1 or flag == 2:
+            return x[:self.p], float(x[self.p])
+        if flag == -1:
+            return None, -np.inf
+        eq = self.sense == 5
+        ineq = ~eq & (self.bu < 1e29)
+        x, st = _highs_solve(self.c, self.A[ineq], self.bu[ineq],
+                             A_eq=self.A[eq] if eq.any() else None, b_eq=self.bu[eq] if eq.any() else None)
+        if st == "optimal":
+            return x[:self.p], float(x[self.p])
+        return None, -np.inf
+
+    def center(self):
+        """Chebyshev centre and radius of the polytope."""
+        return self._solve()
+
+    def facet(self, j, dup):
+        """Chebyshev centre and radius of the facet ``E_j t = e_j`` (rows ``dup`` share it)."""
+        A, bu, bl, sense = self.A, self.bu, self.bl, self.sense
+        saved = bu[dup].copy()
+        bu[dup] = _INF
+        bu[j] = saved[list(dup).index(j)] if j in dup else bu[j]
+        bl[j] = bu[j]
+        sense[j] = 5
+        A[j, self.p] = 0.0
+        try:
+            return self._solve()
+        finally:
+            A[j, self.p] = 1.0
+            sense[j] = 0
+            bl[j] = -_INF
+            bu[dup] = saved

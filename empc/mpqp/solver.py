@@ -289,10 +289,11 @@ class _Explorer:
         E = np.vstack([h[lab] / nh[lab, None], self.TE])
         e = np.concatenate([g[lab] / nh[lab], self.Te])
         labels = np.concatenate([lab, np.full(self.n_param_rows, -1)])
-        center, r = _lp.chebyshev(E, e)
+        rlp = _lp.RegionLP(E, e)
+        center, r = rlp.center()
         if r < self.min_radius:
             return None
-        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r)
+        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r, rlp=rlp)
 
     def is_full(self, AS):
         return self.region(AS) is not None
@@ -353,9 +354,7 @@ class _Explorer:
             if is_hit[j] and len(dup) == 1:
                 facet_rows[j] = (dup, None, None)
                 continue
-            others = np.ones(nrow, bool)
-            others[dup] = False
-            fc, fr = _lp.chebyshev(E[others], e[others], eq_row=E[j], eq_rhs=e[j])
+            fc, fr = data["rlp"].facet(j, dup)
             if fr > self.tol_facet:
                 facet_rows[j] = (dup, fc, fr)
         return facet_rows
@@ -392,10 +391,7 @@ class _Explorer:
         return red, verts, V
 
     def facet_ball(self, data, j, dup):
-        E, e = data["E"], data["e"]
-        others = np.ones(E.shape[0], bool)
-        others[dup] = False
-        return _lp.chebyshev(E[others], e[others], eq_row=E[j], eq_rhs=e[j])
+        return data["rlp"].facet(j, dup)
 
     # ----------------------------------------------------------- expansion
     def expand(self, AS):
