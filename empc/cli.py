@@ -1,5 +1,6 @@
 """Command-line interface: a thin layer over the Python API.
 
+``empc build [CONFIG] [-o DIR]``
 ``empc simulate [CONFIG] --scenario NAME --json PATH --plot PATH``
 """
 
@@ -85,6 +86,30 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_build(args: argparse.Namespace) -> int:
+    from .build import BuildError, build
+    from .config import load_config
+
+    cfg = load_config(args.config)
+    out = Path(args.output) if args.output else Path("generated") / cfg.name
+    try:
+        res = build(cfg, out, progress=args.progress)
+    except BuildError as exc:
+        print(f"empc: build failed, nothing written: {exc}", file=sys.stderr)
+        return 1
+    print(f"empc build {cfg.source} → {out} ({res.seconds:.1f} s)")
+    head = f"{'phase':<14} {'p':>3} {'n':>3} {'m':>4} {'regions':>8} {'laws':>6} {'depth':>6} {'nodes':>6} {'planes':>7} {'bytes':>8} {'MACs':>6} {'solve s':>8}"
+    print(head)
+    for d, ph in zip(res.designs, res.description["phases"]):
+        q = ph["mpqp_size"]
+        print(f"{ph['name']:<14} {q['p']:>3} {q['n']:>3} {q['m']:>4} {ph['regions']:>8} {ph['unique_laws']:>6} "
+              f"{ph['tree_depth']:>6} {ph['tree_nodes']:>6} {ph['hyperplanes']:>7} {ph['table_bytes']:>8} "
+              f"{ph['worst_case_macs']:>6} {d.solve_seconds:>8.2f}")
+    print(f"law tables: {res.description['table_bytes_total']} bytes (budget {cfg.controller.max_table_bytes}); "
+          f"{len(res.files)} files, description in {out / 'build.json'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="empc", description="Explicit-MPC code generator for embedded C.")
     ap.add_argument("--version", action="version", version=f"empc {__version__}")
@@ -96,6 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", default=None, metavar="PATH", help="write the metrics as JSON")
     sp.add_argument("--plot", default=None, metavar="PATH", help="write a PNG of the run")
     sp.set_defaults(func=_cmd_simulate)
+    bp = sub.add_parser("build", help="generate the explicit-MPC controller C from a config")
+    bp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped nutrunner)")
+    bp.add_argument("-o", "--output", default=None, metavar="DIR",
+                    help="output folder (default: generated/<name>); replaced atomically")
+    bp.add_argument("--progress", action="store_true", help="show the mpQP solver's progress bar")
+    bp.set_defaults(func=_cmd_build)
     return ap
 
 

@@ -1,0 +1,99 @@
+/**
+ * @file empc_controller.c
+ * @brief One sample of a hybrid explicit-MPC controller (see empc_controller.h).
+ */
+#include "empc_controller.h"
+
+empc_status_t empc_ctl_init(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs)
+{
+    uint8_t i;
+    if (c == 0 || h == 0 || obs == 0 || c->initial >= c->n_phase || c->nu > EMPC_CTL_MAX_U) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    h->phase = c->initial;
+    h->law_index = 0xFFFFu;
+    h->samples_in_phase = 0u;
+    h->status = EMPC_STATUS_OK;
+    for (i = 0; i < EMPC_CTL_MAX_U; i++) {
+        h->u_prev[i] = 0.0f;
+    }
+    for (i = 0; i < EMPC_CTL_MAX_X; i++) {
+        h->xhat[i] = 0.0f;
+    }
+    for (i = 0; i < EMPC_CTL_MAX_THETA; i++) {
+        h->theta[i] = 0.0f;
+    }
+    return c->ops.init(obs, c->initial);
+}
+
+static void empc_ctl_safe(const empc_ctl_t *c, float32_t *u)
+{
+    uint8_t i;
+    for (i = 0; i < c->nu; i++) {
+        u[i] = c->u_safe[i];
+    }
+}
+
+empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, const float32_t *y,
+                            float32_t *u)
+{
+    empc_status_t st;
+    uint8_t nx, nr, i;
+    int sw;
+    float32_t s[EMPC_CTL_MAX_X + EMPC_CTL_MAX_U];
+    if (c == 0 || h == 0 || obs == 0 || y == 0 || u == 0) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    if (h->phase >= c->n_phase || c->nx[h->phase] > EMPC_CTL_MAX_X) {
+        empc_ctl_safe(c, u);
+        h->status = EMPC_STATUS_BAD_ARG;
+        return h->status;
+    }
+    /* 1. observer */
+    st = c->ops.step(obs, y, h->xhat);
+    /* 2. supervisor */
+    nx = c->nx[h->phase];
+    for (i = 0; i < nx; i++) {
+        s[i] = h->xhat[i];
+    }
+    for (i = 0; i < c->nu; i++) {
+        s[nx + i] = h->u_prev[i];
+    }
+    sw = empc_supervisor_select(c->sup, h->phase, s, h->samples_in_phase);
+    if (sw >= 0) {
+        empc_status_t rs = c->ops.reset(obs, (uint8_t)sw, h->xhat);
+        st |= rs;
+        if ((rs & EMPC_STATUS_BAD_ARG) == 0u) {
+            h->phase = c->switch_target[sw];
+            h->samples_in_phase = 0u;
+        }
+    }
+    /* 3. law */
+    nx = c->nx[h->phase];
+    nr = c->n_ref[h->phase];
+    if ((uint16_t)nx + c->nu + nr > EMPC_CTL_MAX_THETA) {
+        empc_ctl_safe(c, u);
+        h->status = st | EMPC_STATUS_BAD_ARG;
+        return h->status;
+    }
+    for (i = 0; i < nx; i++) {
+        h->theta[i] = h->xhat[i];
+    }
+    for (i = 0; i < c->nu; i++) {
+        h->theta[nx + i] = h->u_prev[i];
+    }
+    for (i = 0; i < nr; i++) {
+        h->theta[nx + c->nu + i] = c->ref[h->phase][i];
+    }
+    st |= c->law[h->phase](h->theta, u, &h->law_index);
+    /* 4. the applied input */
+    st |= c->ops.input(obs, u);
+    for (i = 0; i < c->nu; i++) {
+        h->u_prev[i] = u[i];
+    }
+    if (h->samples_in_phase < 0xFFFFFFFFu) {
+        h->samples_in_phase++;
+    }
+    h->status = st;
+    return st;
+}

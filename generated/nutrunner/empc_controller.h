@@ -1,0 +1,84 @@
+/**
+ * @file empc_controller.h
+ * @brief One sample of a hybrid explicit-MPC controller: observer, supervisor, law.
+ *
+ * At every sample, in this order:
+ *  1. the observer corrects with the (delayed) readings y and predicts the current
+ *     estimate xhat over the delay (empc_observer.h);
+ *  2. the supervisor picks the first switch leaving the current phase whose guards hold on
+ *     s = [xhat; u_prev] (empc_supervisor.h); if one fires, the observer applies its reset
+ *     (switch i is observer reset i) and the phase changes;
+ *  3. theta = [xhat; u_prev; r_phase] goes through the phase's explicit law (clamp to the
+ *     box, tree walk, affine law, saturation; empc_law.h);
+ *  4. the observer records the applied input.
+ * The generated glue binds the observer and the laws through the function pointers of
+ * empc_ctl_ops_t; the algorithm lives here. C99, no malloc, no stdio, no globals.
+ *
+ * Status: the or of the observer's, the supervisor's and the law's bits (empc_types.h);
+ * EMPC_STATUS_BAD_ARG (output u_safe) when the header is corrupted.
+ */
+#ifndef EMPC_CONTROLLER_H
+#define EMPC_CONTROLLER_H
+
+#include "empc_types.h"
+#include "empc_supervisor.h"
+
+/** Largest sizes a controller may have (the generator checks them). */
+#define EMPC_CTL_MAX_X 32
+#define EMPC_CTL_MAX_U 4
+#define EMPC_CTL_MAX_THETA 48
+
+/** A phase's law: theta -> saturated u. */
+typedef empc_status_t (*empc_ctl_law_fn)(const float32_t *theta, float32_t *u, uint16_t *law_index);
+
+/** Observer entry points (float32 estimates), bound to the generated observer. */
+typedef struct {
+    empc_status_t (*init)(void *obs, uint8_t mode);
+    empc_status_t (*step)(void *obs, const float32_t *y, float32_t *xhat);
+    empc_status_t (*reset)(void *obs, uint8_t reset, float32_t *xhat);
+    empc_status_t (*input)(void *obs, const float32_t *u);
+} empc_ctl_ops_t;
+
+/** Constant description of a controller (generated). */
+typedef struct {
+    uint8_t n_phase;
+    uint8_t nu;
+    uint8_t initial;
+    const uint8_t *nx;                 /**< [n_phase] states of each phase */
+    const uint8_t *n_ref;              /**< [n_phase] reference parameters of each phase */
+    const float32_t *const *ref;       /**< [n_phase] reference values */
+    const empc_ctl_law_fn *law;        /**< [n_phase] */
+    const empc_supervisor_t *sup;
+    const uint8_t *switch_target;      /**< [n_switch] target phase (copy of sup->switches) */
+    const float32_t *u_safe;           /**< [nu] output when the header is corrupted */
+    empc_ctl_ops_t ops;
+} empc_ctl_t;
+
+/** Caller-owned runtime state besides the observer's. */
+typedef struct {
+    uint8_t phase;
+    uint16_t law_index;
+    uint32_t samples_in_phase;
+    empc_status_t status;
+    float32_t u_prev[EMPC_CTL_MAX_U];
+    float32_t xhat[EMPC_CTL_MAX_X];
+    float32_t theta[EMPC_CTL_MAX_THETA];
+} empc_ctl_hdr_t;
+
+/**
+ * @brief Start in the initial phase with zero estimate and u_prev = 0.
+ */
+empc_status_t empc_ctl_init(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs);
+
+/**
+ * @brief One sample (see the file comment).
+ * @param[in]     c    controller description
+ * @param[in,out] h    runtime state
+ * @param[in,out] obs  the observer's state
+ * @param[in]     y    readings (delayed, as the sensors deliver them)
+ * @param[out]    u    nu saturated outputs
+ */
+empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, const float32_t *y,
+                            float32_t *u);
+
+#endif /* EMPC_CONTROLLER_H */

@@ -1,0 +1,121 @@
+/**
+ * @file empc_law.h
+ * @brief Explicit MPC law: clamp to the box, binary-search-tree walk, affine law, saturation.
+ *
+ * Handwritten, copied verbatim into every generated controller. C99, no malloc, no stdio,
+ * no globals. A generated controller holds one `static const` table (float32 or Q31) and
+ * calls one of the two functions below once per sample.
+ *
+ * Tree layout (both formats): nodes are numbered breadth-first and the two children of a
+ * node are adjacent. node_jump[i] == 0 marks a leaf whose law is node_index[i]; otherwise
+ * node_index[i] is a hyperplane h and the walk continues at i + node_jump[i] when
+ * a_h . theta <= b_h, at i + node_jump[i] + 1 otherwise.
+ *
+ * Status bits (empc_types.h): EMPC_STATUS_CLAMPED when a parameter was outside the box;
+ * EMPC_STATUS_FALLBACK when the clamped parameter fails the feasibility rows (the output is
+ * then the law of the tree cell's region, saturated); EMPC_STATUS_FALLBACK |
+ * EMPC_STATUS_MEAS_NAN when a float parameter is NaN or +-Inf (output u_safe, law index
+ * EMPC_LAW_NONE); EMPC_STATUS_SATURATED when a Q31 law value overflowed the q31 range
+ * before the output saturation; EMPC_STATUS_BAD_ARG for an inconsistent table (output
+ * u_safe).
+ */
+#ifndef EMPC_LAW_H
+#define EMPC_LAW_H
+
+#include "empc_types.h"
+
+/** Law index reported when no law was evaluated. */
+#define EMPC_LAW_NONE ((uint16_t)0xFFFFu)
+
+/**
+ * @brief float32 tables of one explicit law (all arrays row-major).
+ */
+typedef struct {
+    uint16_t n_param;             /**< p */
+    uint16_t n_out;               /**< n_u */
+    uint16_t n_nodes;             /**< tree nodes */
+    uint16_t n_planes;            /**< stored hyperplanes */
+    uint16_t n_laws;              /**< unique laws */
+    uint16_t n_feas;              /**< feasibility rows */
+    const float32_t *theta_min;   /**< [p] box */
+    const float32_t *theta_max;   /**< [p] */
+    const float32_t *u_min;       /**< [n_u] output saturation */
+    const float32_t *u_max;       /**< [n_u] */
+    const float32_t *u_safe;      /**< [n_u] output for a non-finite parameter */
+    const float32_t *plane;       /**< [n_planes][p + 1] rows [a | b] */
+    const float32_t *feas;        /**< [n_feas][p + 1] rows [g | h]: feasible iff g.theta <= h */
+    const float32_t *law;         /**< [n_laws][n_u][p + 1] rows [K | k_c] */
+    const float32_t *law_center;  /**< [n_laws][p] c: u = K (theta - c) + k_c */
+    const uint16_t *node_index;   /**< [n_nodes] hyperplane (inner node) or law (leaf) */
+    const uint16_t *node_jump;    /**< [n_nodes] offset of the first child, 0 for a leaf */
+} empc_law_f32_t;
+
+/**
+ * @brief Q31 tables of one explicit law.
+ *
+ * Parameter j is a q31 X_j standing for X_j 2^(E_j - 31), output i a q31 U_i standing for
+ * U_i 2^(F_i - 31); the exponents are properties of the tables (see the generated header).
+ */
+typedef struct {
+    uint16_t n_param;             /**< p (<= 255) */
+    uint16_t n_out;               /**< n_u (<= 255) */
+    uint16_t n_nodes;
+    uint16_t n_planes;
+    uint16_t n_laws;
+    uint16_t n_feas;
+    const q31_t *theta_min;       /**< [p] box, rounded inward */
+    const q31_t *theta_max;       /**< [p] */
+    const q31_t *u_min;           /**< [n_u] */
+    const q31_t *u_max;           /**< [n_u] */
+    const q31_t *u_safe;          /**< [n_u] output for an inconsistent table */
+    const q31_t *plane_coef;      /**< [n_planes][p] C */
+    const q63_t *plane_off;       /**< [n_planes] D: left child iff sum_j C_j X_j <= D */
+    const q31_t *feas_coef;       /**< [n_feas][p] */
+    const q63_t *feas_off;        /**< [n_feas] */
+    const q31_t *law_coef;        /**< [n_laws][n_u][p] */
+    const q63_t *law_bias;        /**< [n_laws][n_u] accumulator units */
+    const uint8_t *law_rsh;       /**< [n_laws][n_u] right shift of each row */
+    const uint16_t *node_index;   /**< [n_nodes] */
+    const uint16_t *node_jump;    /**< [n_nodes] */
+} empc_law_q31_t;
+
+/**
+ * @brief One sample of the float32 law.
+ *
+ * @param[in]  law        tables
+ * @param[in]  theta      [p] parameter (physical units)
+ * @param[out] theta_c    [p] workspace (must not alias theta); on return the clamped
+ *                        parameter minus the centre of the law used
+ * @param[out] u          [n_u] saturated output
+ * @param[out] law_index  law used (EMPC_LAW_NONE if none); may be NULL
+ * @return status bits (see the file comment)
+ *
+ * Arithmetic: float32 dot products accumulated in float32 in index order. Each law is
+ * evaluated about its own centre c (the middle of its regions), u = K (theta - c) + k_c, so the
+ * terms are of the size of the law's change over its regions rather than of K theta: laws
+ * with large gains on large parameters (a spring torque from two angles) would otherwise
+ * lose digits to cancellation. Compile without -ffast-math (the NaN test must stay).
+ */
+empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *theta,
+                                float32_t *theta_c, float32_t *u, uint16_t *law_index);
+
+/**
+ * @brief One sample of the Q31 law.
+ *
+ * @param[in]  law        tables
+ * @param[in]  theta      [p] q31 parameter
+ * @param[out] theta_c    [p] workspace: the clamped parameter (must not alias theta)
+ * @param[out] u          [n_u] q31 saturated output
+ * @param[out] law_index  law used (EMPC_LAW_NONE if none); may be NULL
+ * @return status bits (see the file comment)
+ *
+ * Scaling and overflow: hyperplane tests sum q31 x q31 products (each exact in 64 bits) of
+ * rows with sum_j |C_j| <= 2^30 + p/2, so |sum| < 2^62 and the comparison with the q63
+ * offset is exact. Laws use empc_affine_q31 (64-bit accumulator, tables bounded by
+ * sum_j |C_ij| 2^31 + |B_i| <= 2^62, one rounding half away from zero by law_rsh, one
+ * symmetric saturation), then clip to [u_min, u_max].
+ */
+empc_status_t empc_law_eval_q31(const empc_law_q31_t *law, const q31_t *theta,
+                                q31_t *theta_c, q31_t *u, uint16_t *law_index);
+
+#endif /* EMPC_LAW_H */

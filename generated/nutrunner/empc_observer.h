@@ -1,0 +1,196 @@
+/**
+ * @file empc_observer.h
+ * @brief Generic per-mode steady-state Kalman observer with a measurement-delay predictor.
+ *
+ * One sample, in this order:
+ *  1. step(y): y is the reading of y(t_{k-d}). Each channel that is NaN/+-Inf
+ *     (EMPC_STATUS_MEAS_NAN) or outside [y_lo, y_hi] (EMPC_STATUS_MEAS_RANGE) is not used:
+ *     its innovation is 0. With no valid channel the step predicts only
+ *     (EMPC_STATUS_PREDICT_ONLY). The delayed prior is corrected, xc = xp + L nu,
+ *     nu = y - C xp - D u_{k-d} - e, and the current estimate is predicted over the delay
+ *     with the d buffered inputs: xhat = Phi^d xc + sum_j Phi^(d-1-j) (Gamma u_{k-d+j} + gamma),
+ *     applying any reset tagged on the way. xhat has the current mode's nx entries.
+ *  2. optionally reset(r, xhat): mode switch x+ = R x + Re e + r, e+ = e + E x + Ee e + s
+ *     (x, e the pre-switch estimate and offset), applied to
+ *     xhat now and (through a tag on the newest buffered input) to the delayed filter d
+ *     samples later. Bumpless: the estimate jumps by exactly the reset map.
+ *  3. input(u): the input u_k applied now; propagates the delayed filter with u_{k-d} and
+ *     shifts the buffer.
+ *
+ * State: a caller-owned header (empc_obs_hdr_t) plus a caller-owned memory array of
+ * table->mem_len elements (q31_t for the fixed-point variant, float for the float variant):
+ *   [xp | xc | ubuf (d*nu) | e | e_now | yhat | nu | t1 | t2]  (nx_max, nx_max, d*nu,
+ *   ny, ny, ny, ny, nx_max, nx_max). e is the delayed filter's output offset, e_now the
+ *   offset that belongs to the current estimate (EMPC_OBS_OFF_NOW gives its position).
+ * No malloc, no stdio, no globals; inputs are const; calls with an invalid index or a
+ * corrupted header return EMPC_STATUS_BAD_ARG and change nothing.
+ */
+#ifndef EMPC_OBSERVER_H
+#define EMPC_OBSERVER_H
+
+#include "empc_types.h"
+#include "empc_fixed.h"
+
+/** Largest supported delay in samples (reset tags live in the header). */
+#define EMPC_OBS_MAX_DELAY 32
+
+/** Runtime header shared by both variants. */
+typedef struct {
+    uint8_t mode;                     /**< mode of the current estimate */
+    uint8_t mode_delayed;             /**< mode of the delayed filter */
+    int8_t tag[EMPC_OBS_MAX_DELAY];   /**< reset applied after buffered input j, -1: none */
+    empc_status_t status;             /**< status of the last step (or-ed by reset/input) */
+} empc_obs_hdr_t;
+
+/* ---------------------------------------------------------------- fixed point (q31) */
+
+/** One mode, fixed point. State i is X * 2^(x_exp[i]-31). */
+typedef struct {
+    uint8_t nx;
+    const int8_t *x_exp;
+    empc_affine_q31_t out;   /**< yhat = [C D][x; u]         ny x (nx+nu) */
+    empc_affine_q31_t gain;  /**< L nu                       nx x ny     */
+    empc_affine_q31_t step;  /**< [Phi Gamma][x; u] + gamma  nx x (nx+nu) */
+} empc_obs_mode_q31_t;
+
+/** One reset, fixed point, on the concatenation [x; e] (nx_source + ny inputs):
+ *  map x+ = [R R_e][x; e] + r (nx_target outputs), offset e+ = e + [E E_e][x; e] + s. */
+typedef struct {
+    uint8_t source;
+    uint8_t target;
+    empc_affine_q31_t map;
+    empc_affine_q31_t offset;
+} empc_obs_reset_q31_t;
+
+/** Observer table, fixed point. Channel j is Y * 2^(y_exp[j]-31), y_scale = 2^(31-y_exp). */
+typedef struct {
+    uint8_t ny;
+    uint8_t nu;
+    uint8_t delay;
+    uint8_t nx_max;
+    uint8_t n_modes;
+    uint8_t n_resets;
+    uint16_t mem_len;
+    const int8_t *y_exp;
+    const float *y_scale;
+    const float *y_lo;
+    const float *y_hi;
+    const int8_t *u_exp;
+    const empc_obs_mode_q31_t *modes;
+    const empc_obs_reset_q31_t *resets;
+} empc_obs_q31_table_t;
+
+/** @brief Memory length for the given sizes. */
+uint16_t empc_obs_mem_len(uint8_t nx_max, uint8_t ny, uint8_t nu, uint8_t delay);
+/** @brief Index of e_now (the current estimate's output offset) in the memory array. */
+uint16_t empc_obs_off_now(uint8_t nx_max, uint8_t ny, uint8_t nu, uint8_t delay);
+
+/**
+ * @brief Start in mode with zero estimate, zero offset and an empty (zero) input buffer.
+ * @param[in]  t     table
+ * @param[out] h     header
+ * @param[out] mem   t->mem_len elements
+ * @param[in]  mode  initial mode
+ */
+empc_status_t empc_obs_init_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h, q31_t *mem,
+                                uint8_t mode);
+
+/**
+ * @brief Set the delayed prior to x (nx of the current mode) and the offsets to e (ny);
+ *        either may be NULL (unchanged). Refused (BAD_ARG) while a switch is in the delay.
+ */
+empc_status_t empc_obs_set_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h, q31_t *mem,
+                               const q31_t *x, const q31_t *e);
+
+/**
+ * @brief Correct with the reading y and return the current estimate.
+ * @param[in]     t     table
+ * @param[in,out] h     header
+ * @param[in,out] mem   memory
+ * @param[in]     y     t->ny float32 readings (y(t_{k-d}))
+ * @param[out]    xhat  estimate, nx of the current mode (room for t->nx_max)
+ *
+ * Scaling and overflow: readings are converted with empc_q31_from_f32; yhat, L nu and each
+ * prediction step are empc_affine_q31 operators (64-bit accumulators that cannot overflow,
+ * one rounding and one saturation per output); innovations and the correction are exact
+ * 64-bit sums saturated once. Any saturation sets EMPC_STATUS_SATURATED.
+ */
+empc_status_t empc_obs_step_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h, q31_t *mem,
+                                const float *y, q31_t *xhat);
+
+/**
+ * @brief Apply reset r to the estimate (in place) and schedule it for the delayed filter.
+ * @param[in,out] xhat  on entry the estimate of the source mode, on exit of the target mode
+ *
+ * Returns EMPC_STATUS_BAD_ARG without any change if r is not a reset out of the current mode
+ * or a reset is already pending at this sample.
+ * Scaling and overflow: the map and the offset are empc_affine_q31 operators.
+ */
+empc_status_t empc_obs_reset_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h, q31_t *mem,
+                                 uint8_t r, q31_t *xhat);
+
+/**
+ * @brief Record the input u_k (q31 in u_exp) and propagate the delayed filter.
+ * Scaling and overflow: one empc_affine_q31 step (and a tagged reset).
+ */
+empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h, q31_t *mem,
+                                 const q31_t *u);
+
+/* ---------------------------------------------------------------- float32 */
+
+/** One mode, float32, row-major matrices. */
+typedef struct {
+    uint8_t nx;
+    const float *Phi;    /**< nx x nx */
+    const float *Gamma;  /**< nx x nu */
+    const float *gamma;  /**< nx */
+    const float *C;      /**< ny x nx */
+    const float *D;      /**< ny x nu */
+    const float *L;      /**< nx x ny */
+} empc_obs_mode_f32_t;
+
+/** One reset, float32: x+ = R x + Re e + r, e+ = e + E x + Ee e + s. */
+typedef struct {
+    uint8_t source;
+    uint8_t target;
+    const float *R;      /**< nx_target x nx_source */
+    const float *Re;     /**< nx_target x ny */
+    const float *r;      /**< nx_target */
+    const float *E;      /**< ny x nx_source */
+    const float *Ee;     /**< ny x ny */
+    const float *s;      /**< ny */
+} empc_obs_reset_f32_t;
+
+/** Observer table, float32. */
+typedef struct {
+    uint8_t ny;
+    uint8_t nu;
+    uint8_t delay;
+    uint8_t nx_max;
+    uint8_t n_modes;
+    uint8_t n_resets;
+    uint16_t mem_len;
+    const float *y_lo;
+    const float *y_hi;
+    const empc_obs_mode_f32_t *modes;
+    const empc_obs_reset_f32_t *resets;
+} empc_obs_f32_table_t;
+
+/** @brief Float32 variant of empc_obs_init_q31. */
+empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                                uint8_t mode);
+/** @brief Float32 variant of empc_obs_set_q31. */
+empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                               const float *x, const float *e);
+/** @brief Float32 variant of empc_obs_step_q31 (same validity rules and status bits). */
+empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                                const float *y, float *xhat);
+/** @brief Float32 variant of empc_obs_reset_q31. */
+empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                                 uint8_t r, float *xhat);
+/** @brief Float32 variant of empc_obs_input_q31 (u in physical units; NaN/Inf u is
+ *  replaced by 0 and flagged EMPC_STATUS_BAD_ARG). */
+empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                                 const float *u);
+
+#endif /* EMPC_OBSERVER_H */

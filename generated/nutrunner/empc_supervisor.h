@@ -1,0 +1,63 @@
+/**
+ * @file empc_supervisor.h
+ * @brief Phase supervisor: which guarded switch, if any, fires at this sample.
+ *
+ * A switch leaves phase `source` for phase `target` when all of its conditions hold. A
+ * condition is either linear in the signal vector s = [x_hat; u_prev] of the source phase,
+ *     w . s  op  rhs,
+ * or a timer on the number of samples spent in the source phase,
+ *     samples_in_phase  op  rhs.
+ * Switches are checked in table order; the first that holds fires (at most one per sample).
+ * The reset of the estimate is applied by the caller (the observer owns the estimate).
+ * Handwritten, copied verbatim into every build output. C99, no allocation, no stdio.
+ */
+#ifndef EMPC_SUPERVISOR_H
+#define EMPC_SUPERVISOR_H
+
+#include "empc_types.h"
+
+/** Comparison operators of a condition. */
+enum {
+    EMPC_OP_GE = 0, /**< >= */
+    EMPC_OP_LE = 1, /**< <= */
+    EMPC_OP_GT = 2, /**< >  */
+    EMPC_OP_LT = 3  /**< <  */
+};
+
+/** One condition: linear (kind 0) on s, or a timer (kind 1) on samples in the phase. */
+typedef struct {
+    uint8_t kind;          /**< 0 linear, 1 timer */
+    uint8_t op;            /**< EMPC_OP_* */
+    uint16_t offset;       /**< linear: index of the first weight in the weight table */
+    float32_t rhs;         /**< right-hand side (timer: in samples) */
+} empc_condition_t;
+
+/** One switch source -> target with conditions cond[first .. first + n_cond - 1]. */
+typedef struct {
+    uint8_t source;
+    uint8_t target;
+    uint8_t first;
+    uint8_t n_cond;
+} empc_switch_t;
+
+/** The supervisor's tables (all const, generated). */
+typedef struct {
+    uint8_t n_switch;
+    const empc_switch_t *switches;
+    const empc_condition_t *conditions;
+    const float32_t *weights;     /**< linear weights, n_s entries per linear condition */
+    const uint8_t *n_signal;      /**< per phase: n_s = n_x + n_u of that phase */
+} empc_supervisor_t;
+
+/**
+ * @brief Index of the first switch leaving `phase` whose conditions all hold, or -1.
+ * @param[in] sup               tables
+ * @param[in] phase             current phase
+ * @param[in] s                 signal vector [x_hat; u_prev] of the current phase
+ * @param[in] samples_in_phase  samples since the phase was entered
+ * @return switch index, or -1 when none fires. A NaN in s makes a linear condition false.
+ */
+int empc_supervisor_select(const empc_supervisor_t *sup, uint8_t phase, const float32_t *s,
+                           uint32_t samples_in_phase);
+
+#endif /* EMPC_SUPERVISOR_H */

@@ -1,0 +1,191 @@
+"""`empc build` on the shipped nutrunner config: explicit laws per phase checked three ways,
+the generated folder reproduced byte for byte, the compiled controller in closed loop."""
+
+import importlib.util
+import json
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from empc.build import BuildError, build, controller_parts
+from empc.cli import main
+from empc.codegen.controller import controller_cdef
+from empc.codegen.law import law_cdef
+from empc.config import load_config, parse_config
+from empc.cosim import build_c_controller
+from empc.metrics import nutrunner_metrics
+from empc.models import nutrunner as nr
+from empc.mpc import solve_condensed, solve_direct
+from empc.sim import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+GENERATED = ROOT / "generated" / "nutrunner"
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    cfg = load_config()
+    out = tmp_path_factory.mktemp("build") / "nutrunner"
+    return cfg, build(cfg, out)
+
+
+@pytest.fixture(scope="module")
+def c_laws(built, tmp_path_factory):
+    """The generated law functions of every phase, compiled from the build folder."""
+    import cffi
+    cfg, res = built
+    ffi = cffi.FFI()
+    decl = []
+    for d, t in zip(res.designs, res.trees):
+        text = law_cdef(t, f"{cfg.name}_{d.spec.name}")
+        decl.extend(l for l in text.splitlines() if l.startswith("empc_status_t"))
+    ffi.cdef("typedef float float32_t; typedef int32_t q31_t; typedef uint32_t empc_status_t;\n" + "\n".join(decl))
+    tag = uuid.uuid4().hex[:10]
+    mod = f"_empc_test_laws_{tag}"
+    incl = "".join(f'#include "{cfg.name}_{d.spec.name}_law.h"\n' for d in res.designs)
+    sources = [str(p) for p in sorted(res.out_dir.glob("*.c"))]
+    ffi.set_source(mod, incl, sources=sources, include_dirs=[str(res.out_dir)], extra_compile_args=["-std=c99", "-O2", "-fno-wrapv", "-fsanitize=undefined", "-fsanitize-undefined-trap-on-error"])
+    path = ffi.compile(tmpdir=str(tmp_path_factory.mktemp("cffi")))
+    spec = importlib.util.spec_from_file_location(mod, path)
+    m = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(m)
+    return m.ffi, m.lib
+
+
+def _c_eval(ffi, lib, fname, Theta, nu):
+    fn = getattr(lib, fname)
+    X = np.ascontiguousarray(Theta, dtype=np.float32)
+    U = np.zeros((X.shape[0], nu), dtype=np.float32)
+    st = np.zeros(X.shape[0], dtype=np.int64)
+    xb, ub = ffi.cast("float32_t *", ffi.from_buffer(X)), ffi.cast("float32_t *", ffi.from_buffer(U))
+    li = ffi.new("uint16_t *")
+    p = X.shape[1]
+    for n in range(X.shape[0]):
+        st[n] = fn(xb + n * p, ub + n * nu, li)
+    return U.astype(float), st
+
+
+def _samples(d, rng, n):
+    """n points in the box where the QP is feasible, plus points on region boundaries."""
+    lo, hi = d.cmpc.theta_min_phys, d.cmpc.theta_max_phys
+    pts = []
+    while len(pts) < n:
+        th = lo + (hi - lo) * rng.random((4 * n, lo.size))
+        z = d.solution.evaluate_batch(d.cmpc.scale_theta(th))
+        pts.extend(th[~np.isnan(z).any(axis=1)])
+    inside = np.array(pts[:n])
+    # boundaries: bisect between consecutive feasible points that lie in different regions
+    scaled = d.cmpc.scale_theta(inside)
+    bnd = []
+    for a, b in zip(scaled[:-1:2], scaled[1::2]):
+        ia, ib = d.solution.locate(a), d.solution.locate(b)
+        if ia == ib or ia < 0 or ib < 0:
+            continue
+        for _ in range(50):
+            mid = 0.5 * (a + b)
+            im = d.solution.locate(mid)
+            if im < 0:
+                break
+            a, b = (mid, b) if im == ia else (a, mid)
+        if d.solution.locate(a) >= 0:
+            bnd.append(a * d.cmpc.theta_scale)
+        if len(bnd) >= 500:
+            break
+    return inside, np.array(bnd)
+
+
+@pytest.mark.parametrize("phase", ["rundown", "tightening"])
+def test_three_way_per_phase(built, c_laws, phase):
+    cfg, res = built
+    k = [d.spec.name for d in res.designs].index(phase)
+    d, tree = res.designs[k], res.trees[k]
+    ffi, lib = c_laws
+    rng = np.random.default_rng(7)
+    inside, boundary = _samples(d, rng, 10_000)
+    assert boundary.shape[0] >= (0 if tree.stats.n_laws == 1 else 100)
+    u_lo = np.array([i.lower for i in d.spec.mpc.inputs])
+    u_hi = np.array([i.upper for i in d.spec.mpc.inputs])
+    scale = max(abs(u_lo).max(), abs(u_hi).max())
+    for name, pts in (("inside", inside), ("boundary", boundary)):
+        if not len(pts):
+            continue
+        # 1. the MPC solved online (DAQP on the condensed QP) at every point
+        u_qp = np.array([np.clip(d.cmpc.first_move(t, solve_condensed(d.cmpc, t)[0]), u_lo, u_hi) for t in pts])
+        # 2. the Python explicit law (tree walk + affine law + saturation)
+        u_py, law, st_py = tree.evaluate_batch(pts)
+        # 3. the compiled C law
+        u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", pts, tree.n_u)
+        assert np.abs(u_py - u_qp).max() <= 1e-6 * scale, name
+        assert np.abs(u_c - u_py).max() <= 1e-4 * scale, name
+        assert not (st_c & (1 << 6)).any(), f"{name}: C fell back at a feasible point"
+    # the direct MPC (states as variables, cvxpy + Clarabel) agrees with the condensed QP
+    for t in inside[:8]:
+        u_seq, _ = solve_direct(d.spec.mpc, d.model, t, cfg.plant.output_names)
+        z, _ = solve_condensed(d.cmpc, t)
+        assert abs(u_seq[0, 0] - d.cmpc.first_move(t, z)[0]) <= 1e-5 * scale
+    # outside the box: clamped first, then the law (C and Python agree, status says clamped)
+    lo, hi = d.cmpc.theta_min_phys, d.cmpc.theta_max_phys
+    out = lo - 0.5 * (hi - lo) + 2.0 * (hi - lo) * rng.random((2000, lo.size))
+    u_py, _, st_py = tree.evaluate_batch(out)
+    u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", out, tree.n_u)
+    assert np.abs(u_c - u_py).max() <= 1e-4 * scale
+    assert (st_c & (1 << 5)).mean() > 0.9 and np.all(u_c >= u_lo - 1e-6) and np.all(u_c <= u_hi + 1e-6)
+    # NaN parameters give the safe output and a flag
+    nan = np.full((1, lo.size), np.nan)
+    u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", nan, tree.n_u)
+    assert np.isfinite(u_c).all() and st_c[0] & (1 << 1)
+
+
+def test_generated_folder_is_reproduced_byte_for_byte(built):
+    _, res = built
+    assert GENERATED.is_dir(), "generated/nutrunner is missing: run `empc build`"
+    committed = {p.name: p.read_text() for p in GENERATED.iterdir() if p.is_file()}
+    assert sorted(committed) == sorted(res.files)
+    for name, text in res.files.items():
+        assert committed[name] == text, f"generated/nutrunner/{name} differs from a rebuild"
+
+
+def test_build_description(built):
+    cfg, res = built
+    doc = json.loads((res.out_dir / "build.json").read_text())
+    ph = {p["name"]: p for p in doc["phases"]}
+    assert set(ph) == {"rundown", "tightening"}
+    t = ph["tightening"]
+    assert t["mpqp_size"] == {"p": 9, "n": 3, "m": 29}
+    assert t["regions"] == len(res.designs[1].solution.regions) and 50 < t["regions"] < 1000
+    assert t["unique_laws"] <= t["regions"] and t["tree_depth"] >= 1
+    assert doc["table_bytes_total"] <= 256 * 1024 and doc["delay_samples"] == 4
+
+
+def test_compiled_controller_closes_the_loop(built, tmp_path):
+    cfg, res = built
+    phases, switches, initial = controller_parts(cfg, res.designs, res.trees)
+    cdef = controller_cdef(cfg.name, phases, switches, res.observer, cfg.Ts, cfg.sensor.outputs,
+                           cfg.plant.input_names, initial)
+    ctl = build_c_controller(res.out_dir, cdef, cfg.name, len(cfg.sensor.outputs), 1, workdir=tmp_path)
+    finals = []
+    for seed in range(3):
+        tr = simulate(nr.build_plant(cfg.params, "slack_then_stiff"), ctl, 0.11, cfg.Ts, cfg.sensor, h=cfg.h, seed=seed)
+        m = nutrunner_metrics(tr, cfg.params)
+        finals.append(m["final_torque_Nm"])
+        ph = tr.info["phase"]
+        t_switch = tr.t_samples[int(np.argmax(ph > 0))]
+        assert t_switch - m["snug_s"] < 1.5e-3  # the estimate sees snug within a sample or two
+        rpm = tr.state("omega")[int(np.searchsorted(tr.t, 0.06))] / cfg.params.v.N * 60 / (2 * np.pi)
+        assert rpm == pytest.approx(1000.0, abs=15.0)  # full speed in rundown
+    assert np.mean(finals) == pytest.approx(50.0, abs=0.25) and np.std(finals) < 0.1
+
+
+def test_failed_build_leaves_nothing(tmp_path, capsys):
+    text = (ROOT / "examples" / "nutrunner.toml").read_text().replace("max_regions = 20000", "max_regions = 20")
+    cfg_path = tmp_path / "small.toml"
+    cfg_path.write_text(text)
+    out = tmp_path / "out"
+    assert main(["build", str(cfg_path), "-o", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "controller.max_regions = 20" in err and "nothing written" in err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["small.toml"]
+    with pytest.raises(BuildError, match="controller.max_regions = 20"):
+        build(parse_config(text), None)
