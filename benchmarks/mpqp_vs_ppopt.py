@@ -177,7 +177,12 @@ def main():
     ap.add_argument("--n-verify", type=int, default=10_000)
     ap.add_argument("--stretch-time", type=float, default=1800.0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mpqp.md"))
+    ap.add_argument("--ablation", action="store_true",
+                    help="only the ablation table (each acceleration off in turn), appended to the report")
     args = ap.parse_args()
+    if args.ablation:
+        run_ablation(args)
+        return
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     for a in algos:
         if a not in PPOPT_ALGOS:
@@ -221,6 +226,52 @@ def main():
     write_report(rows, args, algos)
 
 
+ABL_BEGIN = "<!-- ablation-begin -->"
+ABL_END = "<!-- ablation-end -->"
+TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only")
+
+
+def run_ablation(args):
+    """Each acceleration switched off in turn, side by side in one run (CPU seconds)."""
+    probs = [("double integrator N=10", lambda: double_integrator(10)),
+             ("chain of masses, 2 inputs, N=5", lambda: chain_of_masses(2, 2, 5)),
+             ("random p=4 n=10 m=25", lambda: random_mpqp(4, 10, 25, seed=0)),
+             ("nutrunner Hp=60", lambda: nutrunner("hp60"))]
+    configs = [("all on", {})] + [(f"no {k}", {k: False}) for k in TUNING_KEYS] + \
+              [("all off", {k: False for k in TUNING_KEYS})]
+    cmd = "python benchmarks/mpqp_vs_ppopt.py " + " ".join(sys.argv[1:])
+    lines = [ABL_BEGIN, "## Optimisation log (ablation, one run)", "",
+             f"Run {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} by `{cmd.strip()}`: every acceleration of "
+             "`empc.mpqp.solve` switched off in turn with `solve(prob, tuning={...: False})`, "
+             "same problems, same process, CPU seconds; 'LPs' = DAQP + HiGHS LPs. "
+             "'all off' is the plain algorithm: one LP per undecided row and per dual row.", "",
+             "| configuration | " + " | ".join(p[0] for p in probs) + " |",
+             "|---|" + "---|" * len(probs)]
+    made = [(lab, mk()) for lab, mk in probs]
+    for name, tune in configs:
+        cells = []
+        for lab, prob in made:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                c0 = time.process_time()
+                sol = solve(prob, tuning=tune)
+                cpu = time.process_time() - c0
+            st = sol.stats
+            cells.append(f"{cpu:.2f} s, {st['lps_daqp'] + st['lps_highs']} LPs, {len(sol.regions)} regions")
+            print(name, lab, cells[-1], flush=True)
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines.append(ABL_END)
+    sec = "\n".join(lines)
+    out = Path(args.out)
+    old = out.read_text() if out.exists() else ""
+    if ABL_BEGIN in old and ABL_END in old:
+        old = old[:old.index(ABL_BEGIN)] + sec + old[old.index(ABL_END) + len(ABL_END):]
+    else:
+        old = old.rstrip() + "\n\n" + sec + "\n"
+    out.write_text(old)
+    print(sec)
+
+
 STRETCH_BEGIN = "<!-- stretch-begin -->"
 STRETCH_END = "<!-- stretch-end -->"
 
@@ -261,6 +312,7 @@ def write_report(rows, args, algos):
     if args.stretch_only:
         sec = stretch_section(rows, args)
         text = old.replace(old_stretch, sec) if old_stretch else (old.rstrip() + "\n\n" + sec + "\n")
+        # (the ablation section, if any, is untouched)
         out.write_text(text)
         print(sec)
         print(f"wrote {out}")
@@ -333,6 +385,8 @@ def write_report(rows, args, algos):
         text += "\n" + stretch_section(rows, args) + "\n"
     elif old_stretch:
         text += "\n" + old_stretch + "\n"
+    if ABL_BEGIN in old and ABL_END in old:
+        text += "\n" + old[old.index(ABL_BEGIN):old.index(ABL_END) + len(ABL_END)] + "\n"
     if args.only:
         text = (old.rstrip() + "\n\n## Partial run\n\n" + "\n".join(lines[2:]) + "\n") if old else text
     out.write_text(text)

@@ -375,3 +375,15 @@ def test_nutrunner_hp60():
     assert 115 <= len(sol.regions) <= 130
     rep = check(prob, sol, n=10_000, domain="feasible")
     assert rep.n_feasible >= 200
+
+
+def test_tuning_switches_do_not_change_the_partition():
+    prob = double_integrator(8)
+    ref = {r.active for r in solve(prob).regions}
+    off = dict(ray_shooting=False, polar_hull=False, bounding_box=False, facet_vertices=False,
+               dual_rows_only=False)
+    sol = solve(prob, tuning=off)
+    assert {r.active for r in sol.regions} == ref
+    assert sol.stats["lps_daqp"] > solve(prob).stats["lps_daqp"]
+    with pytest.raises(ValueError, match="tuning"):
+        solve(prob, tuning={"warp_drive": True})

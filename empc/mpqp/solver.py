@@ -68,8 +68,15 @@ _INF = 1e30
 class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
+    TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only")
+
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
-                 seed: int = 0):
+                 seed: int = 0, tuning: dict | None = None):
+        tuning = dict(tuning or {})
+        bad = set(tuning) - set(self.TUNING)
+        if bad:
+            raise ValueError(f"tuning has unknown keys {sorted(bad)}; known: {list(self.TUNING)}")
+        self.tune = {k: bool(tuning.get(k, True)) for k in self.TUNING}
         self.prob = prob
         n, p, m = prob.n, prob.p, prob.m
         self.n, self.p = n, p
@@ -77,7 +84,7 @@ class _Explorer:
         self.min_radius = float(min_radius)
         self.tol_facet = 0.1 * self.min_radius
         self.tol_in = 1e-9
-        self.qhull_max_p = 6
+        self.qhull_max_p = 6 if self.tune["polar_hull"] else 0
 
         H = np.array(prob.H, float)
         hs = max(np.abs(np.diag(H)).max(), np.abs(H).max(), 1e-300)
@@ -317,7 +324,8 @@ class _Explorer:
             T = np.where(ED > 1e-14, slack[:, None] / ED, np.inf)
         hitrows = np.unique(np.argmin(T, axis=0))
         is_hit = np.zeros(nrow, bool)
-        is_hit[hitrows] = True
+        if self.tune["ray_shooting"]:
+            is_hit[hitrows] = True
         rest = cand & ~is_hit
         if rest.any() and 2 <= p <= self.qhull_max_p:
             red, vert, V = self._qhull_redundant(E, slack, data["radius"], rest, data["center"])
@@ -328,7 +336,7 @@ class _Explorer:
             # costs a facet-ball LP later, so no LP is spent to confirm it here
             is_hit |= vert & rest
             rest &= ~vert
-        if rest.sum() > 2 * p:
+        if rest.sum() > 2 * p and self.tune["bounding_box"]:
             # bounding box of the region (2p LPs) implies most of the remaining rows
             lo = np.empty(p)
             hi = np.empty(p)
@@ -466,7 +474,7 @@ class _Explorer:
         stack = [(np.zeros((0, p)), np.zeros(0), fc, fr)]
         found = []
         VF = None
-        V = data.get("vertices")
+        V = data.get("vertices") if self.tune["facet_vertices"] else None
         if V is not None:
             onH = np.abs(V @ nrm - off) <= 1e-8
             VF = V[onH] if onH.sum() >= p else None
@@ -502,6 +510,8 @@ class _Explorer:
             inS = np.zeros(self.mk + 1, bool)
             inS[list(S)] = True
             cand = np.flatnonzero((lab2 >= 0) & inS[np.where(lab2 >= 0, lab2, self.mk)])
+            if not self.tune["dual_rows_only"]:
+                cand = np.flatnonzero(np.abs(E2).sum(axis=1) > e2 + 1e-12)
             cand = cand[np.abs(E2[cand] @ nrm) < 1 - 1e-9]
             if VF is not None and cand.size:
                 # rows that stay inside at every vertex of the facet cannot cut it
@@ -621,9 +631,9 @@ def _dedupe_rows(E, e):
 _WORKER = None
 
 
-def _worker_init(prob, regularize, min_radius, seed):
+def _worker_init(prob, regularize, min_radius, seed, tuning):
     global _WORKER
-    _WORKER = _Explorer(prob, regularize, min_radius, seed)
+    _WORKER = _Explorer(prob, regularize, min_radius, seed, tuning)
 
 
 def _worker_expand(batch):
@@ -635,7 +645,7 @@ def _worker_expand(batch):
 
 def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | None = None,
           progress: bool = False, workers: int = 1, regularize: float | None = None,
-          min_radius: float = 1e-8, seed: int = 0) -> MPQPSolution:
+          min_radius: float = 1e-8, seed: int = 0, tuning: dict | None = None) -> MPQPSolution:
     """Explicit solution of a strictly convex mpQP.
 
     Parameters
@@ -658,6 +668,11 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     seed : int
         Seed for the random directions and facet points (results do not depend on it
         beyond round-off).
+    tuning : dict, optional
+        Switch individual accelerations off (for benchmarking them), e.g.
+        ``{"polar_hull": False}``; keys ``ray_shooting``, ``polar_hull``,
+        ``bounding_box``, ``facet_vertices``, ``dual_rows_only`` (all on by default).
+        The result does not depend on them.
 
     Returns
     -------
@@ -681,7 +696,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     if not (min_radius > 0):
         raise ValueError(f"min_radius must be positive, got {min_radius!r}")
     t_start = time.perf_counter()
-    ex = _Explorer(prob, regularize, min_radius, seed)
+    ex = _Explorer(prob, regularize, min_radius, seed, tuning)
     lp0 = (_lp.LPStats.daqp, _lp.LPStats.highs)
     AS0 = ex.initial_active_set()
     seen = {AS0}
@@ -725,7 +740,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         import multiprocessing as mp
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
         with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
-                                    initargs=(prob, regularize, min_radius, seed)) as pool:
+                                    initargs=(prob, regularize, min_radius, seed, tuning)) as pool:
             pending = set()
             while queue or pending:
                 why = budget_hit()
