@@ -215,6 +215,18 @@ def test_depth_nodes_and_each_hyperplane_once(di5, hp60):
     assert (di5[2].stats.n_laws, di5[2].stats.depth) == (9, 8)
 
 
+def test_feasibility_rows_can_be_dropped(di5):
+    sol, pwa, tree = di5
+    t2 = build_tree(pwa, feasibility=False)
+    assert t2.stats.n_feas == 0 and tree.stats.n_feas == 10
+    assert t2.stats.macs == tree.stats.macs - 10 * 2
+    Th = np.random.default_rng(9).uniform(-10, 10, (2000, 2))
+    U1, l1, s1 = tree.evaluate_batch(Th)
+    U2, l2, s2 = t2.evaluate_batch(Th)
+    np.testing.assert_array_equal(U1, U2)
+    assert (s1 & STATUS_FALLBACK).any() and not (s2 & STATUS_FALLBACK).any()
+
+
 def test_outside_the_box_is_clamped_and_nan_gives_the_safe_output(di5):
     sol, pwa, tree = di5
     rng = np.random.default_rng(7)

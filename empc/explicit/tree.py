@@ -281,7 +281,7 @@ def _is_box_row(a, b, tol=1e-9):
 
 def build_tree(pwa: PiecewiseAffineLaw, *, u_safe=None, budget: Budget | None = None,
                tol_vertex: float = 1e-9, tol_radius: float = 1e-9, tol_plane: float = 1e-9,
-               feas_tol: float = 1e-6) -> LawTree:
+               feas_tol: float = 1e-6, feasibility: bool = True) -> LawTree:
     """Build the point-location tree of ``pwa`` (see the module docstring).
 
     Parameters
@@ -299,6 +299,12 @@ def build_tree(pwa: PiecewiseAffineLaw, *, u_safe=None, budget: Budget | None = 
         and hyperplane de-duplication tolerance (normalised units).
     feas_tol : float
         Tolerance of the runtime feasibility check (normalised units).
+    feasibility : bool
+        Store the facets of the feasible set and flag infeasible parameters
+        (``FALLBACK``). Costs ``n_feas · p`` multiply-adds a sample, which can exceed the
+        tree walk when the feasible set has many facets (chain of masses: 156 rows against
+        depth 25); ``False`` drops the check (infeasible parameters then get the law of their
+        tree cell without a flag).
 
     Raises
     ------
@@ -362,7 +368,7 @@ def build_tree(pwa: PiecewiseAffineLaw, *, u_safe=None, budget: Budget | None = 
     # every region lies on its inner side (a supporting hyperplane of the union)
     feas_rows = []
     seen = set()
-    for i in range(R):
+    for i in range(R if feasibility else 0):
         for h, sgn in facets[i]:
             inner = -1 if sgn > 0 else 1
             if (h, sgn) in seen or not np.all(cls[:, h] == inner):
@@ -393,24 +399,32 @@ def build_tree(pwa: PiecewiseAffineLaw, *, u_safe=None, budget: Budget | None = 
         used = {h for h, _ in path}
         sub = cls[S]
         li, ri = sub <= 0, sub >= 0
-        O = onehot[S]
-        nl = ((li.T.astype(np.int32) @ O) > 0).sum(axis=1)
-        nr = ((ri.T.astype(np.int32) @ O) > 0).sum(axis=1)
-        useless = (li.sum(axis=0) == S.size) & (ri.sum(axis=0) == S.size)
-        strad = (sub == 0).sum(axis=0)
         nSL, nSR = li.sum(axis=0), ri.sum(axis=0)
-        order = np.lexsort((nl + nr, np.maximum(nl, nr), strad, np.maximum(nSL, nSR), useless))
+        useless = (nSL == S.size) & (nSR == S.size)
+        strad = (sub == 0).sum(axis=0)
+        big = np.maximum(nSL, nSR)
+        order = np.lexsort((strad, big, useless))
+        # law counts only break ties among the best candidates (they cost |S|·H·L)
+        top = order[:64]
+        O = onehot[S]
+        nl = ((li[:, top].T.astype(np.int32) @ O) > 0).sum(axis=1)
+        nr = ((ri[:, top].T.astype(np.int32) @ O) > 0).sum(axis=1)
+        top = top[np.lexsort((nl + nr, np.maximum(nl, nr), strad[top], big[top], useless[top]))]
+        order = np.concatenate([top, order[64:]])
+        # regions of S (whose interiors meet the cell) strictly on both sides: h cuts the cell
+        sure_cut = (sub < 0).any(axis=0) & (sub > 0).any(axis=0)
         chosen = None
         for h in order:
             if h in used:
                 continue
             a, b = Pt[h, :-1], Pt[h, -1]
-            _, rl = ball(np.vstack([cellA, a]), np.append(cellb, b))
-            if not rl > tol_radius:
-                continue
-            _, rr = ball(np.vstack([cellA, -a]), np.append(cellb, -b))
-            if not rr > tol_radius:
-                continue
+            if not (sure_cut[h]):
+                _, rl = ball(np.vstack([cellA, a]), np.append(cellb, b))
+                if not rl > tol_radius:
+                    continue
+                _, rr = ball(np.vstack([cellA, -a]), np.append(cellb, -b))
+                if not rr > tol_radius:
+                    continue
             L_, R_ = [], []
             for i in S:
                 ci_ = cls[i, h]
