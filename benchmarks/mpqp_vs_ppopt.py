@@ -168,7 +168,7 @@ def main():
     ap.add_argument("--stretch", action="store_true", help="add the thesis-size nutrunner (empc only, 30 min)")
     ap.add_argument("--stretch-only", action="store_true", help="run only the stretch case")
     ap.add_argument("--timeout", type=float, default=240.0, help="PPOPT timeout per problem and algorithm [s]")
-    ap.add_argument("--algos", default="combinatorial_graph,geometric",
+    ap.add_argument("--algos", default="geometric,combinatorial_graph",
                     help="PPOPT algorithms to run (fastest completed one is compared), comma-separated")
     ap.add_argument("--no-ppopt", action="store_true", help="run empc only")
     ap.add_argument("--all-algos", action="store_true",
@@ -216,10 +216,18 @@ def main():
         pp = {}
         if not args.no_ppopt and not stretch:
             for a in algos:
-                if pp and all(v["status"] == "timeout" for v in pp.values()) and not args.all_algos:
+                done_ok = [v for v in pp.values() if v["status"] == "ok"]
+                if pp and not done_ok and not args.all_algos:
                     pp[a] = dict(status="skipped", regions=None, seconds=None)
                     continue
-                pp[a] = run_ppopt(prob, a, args.timeout)
+                # later algorithms only need to show whether they are faster than the best so far:
+                # they are stopped at 1.5× its wall time (at least 10 s) and marked "slower"
+                cap = args.timeout
+                if done_ok and not args.all_algos:
+                    cap = min(args.timeout, max(10.0, 1.5 * min(v["wall"] for v in done_ok)))
+                pp[a] = run_ppopt(prob, a, cap)
+                if pp[a]["status"] == "timeout" and cap < args.timeout:
+                    pp[a]["status"] = f"slower (stopped at {cap:.0f} s wall)"
                 print(f"   PPOPT {a}: {pp[a]}", flush=True)
         rows.append((label, prob, e, pp))
 
@@ -323,8 +331,10 @@ def write_report(rows, args, algos):
              f"Machine: {machine()}.", "",
              "empc and PPOPT run sequentially in the same invocation on the same problems. "
              f"PPOPT runs in a killable subprocess per algorithm with a {args.timeout:.0f} s timeout "
-             f"(algorithms tried: {', '.join(algos)}; when the first one timed out the others were skipped; "
-             "the fastest completed run is compared and its region count is the one shown). "
+             f"(algorithms tried in this order: {', '.join(algos)}; when the first one timed out the others "
+             "were skipped, and a later one was stopped once it ran 1.5× longer (wall, ≥ 10 s) than the "
+             "best so far, marked 'slower'; the fastest completed run is compared and its region count "
+             "is the one shown). "
              "PPOPT time includes building its `MPQP_Program` (which removes redundant constraints). "
              "empc time is `empc.mpqp.solve` (single process). "
              "**Seconds are CPU seconds of the solving process** (`time.process_time`, all its threads), "
