@@ -14,7 +14,7 @@ import warnings
 import numpy as np
 import pytest
 
-from empc.codegen.law import RUNTIME_FILES, build_c_law, law_cdef, render_law
+from empc.codegen.law import FORMATS, RUNTIME_FILES, build_c_law, law_cdef, render_law
 from empc.codegen.render import RUNTIME_DIR
 from empc.discretise import discretise
 from empc.explicit import (NO_LAW, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_MEAS_NAN, Budget,
@@ -159,15 +159,18 @@ def test_three_way_outside_the_box_is_clamped(mpc):
     assert np.abs(U_py[out] - U_qp).max() < 1e-8
 
 
-def test_fixed_point_is_bit_exact_and_within_its_bound(mpc, di5, hp60):
-    for case, spread in ((mpc, 0.3), (di5, 0.3), (hp60, 0.0)):
-        fx = case.fx
+@pytest.mark.parametrize("fmt", ["q31", "q15"])
+def test_fixed_point_is_bit_exact_and_within_its_bound(mpc, di5, hp60, fmt):
+    cases = ((mpc, 0.3), (di5, 0.3)) + (((hp60, 0.0),) if fmt == "q31" else ())
+    for case, spread in cases:
+        fx = case.c.fixed[fmt]
+        assert fx.coef_bits == (31 if fmt == "q31" else 15)
         if case is hp60:
             Th = region_samples(case.pwa, 90, seed=3)
         else:
             Th = _box_points(case, 10_000, seed=3, spread=spread)
         X = fx.quantise_theta(Th)
-        U_c, law_c, st_c = case.c.eval_q31(X)
+        U_c, law_c, st_c = getattr(case.c, f"eval_{fmt}")(X)
         U_m, law_m, st_m = fx.evaluate_batch(X)
         np.testing.assert_array_equal(U_c, U_m)
         np.testing.assert_array_equal(law_c, law_m)
@@ -177,7 +180,10 @@ def test_fixed_point_is_bit_exact_and_within_its_bound(mpc, di5, hp60):
         assert np.all(err <= fx.bound), (err, fx.bound)
         assert np.all(err > 0)  # a real quantisation error, not a copy of the float law
         # flags agree with the float law except where a tree test may flip
-        assert np.mean(st_c == st_ex) > 0.999
+        assert np.mean(st_c == st_ex) > 0.99
+    # the stated bounds (output units): Q31 far below the float32 resolution of |u| <= 1,
+    # Q15 coefficients ~1e-3
+    assert mpc.c.fixed["q31"].bound[0] < 1e-7 and mpc.c.fixed["q15"].bound[0] < 3e-3
 
 
 def test_infeasible_parameters_are_flagged_in_c(di5):
@@ -229,8 +235,8 @@ def test_non_finite_parameter_gives_the_safe_output(mpc, bad):
 
 
 def test_rendering_is_deterministic_and_the_runtime_is_copied_verbatim(mpc):
-    a = render_law(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=mpc.fx)
-    b = render_law(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=quantise_tree(mpc.tree))
+    a = render_law(mpc.tree, "dimpc", formats=FORMATS, fixed=tuple(mpc.c.fixed.values()))
+    b = render_law(mpc.tree, "dimpc", formats=FORMATS)  # quantised afresh
     assert a == b
     for n in RUNTIME_FILES:
         assert a[n] == (RUNTIME_DIR / n).read_text()
@@ -244,22 +250,24 @@ def test_rendering_is_deterministic_and_the_runtime_is_copied_verbatim(mpc):
     assert len(decls) > 10
     for ctype, sym in decls:
         assert sym.startswith("dimpc_law_"), sym
-        assert ctype in ("float32_t", "q31_t", "q63_t", "uint16_t", "uint8_t",
-                         "empc_law_f32_t", "empc_law_q31_t")
+        assert ctype in ("float32_t", "q31_t", "q15_t", "q63_t", "uint16_t", "uint8_t",
+                         "empc_law_f32_t", "empc_law_q31_t", "empc_law_q15_t")
     assert not re.search(r"^(?!static const)\w.*=\s*\{", c, flags=re.M)  # no non-const tables
     for forbidden in ("malloc", "printf", "stdio", "double"):
         assert forbidden not in c
     # another name changes only names, a different tree changes the banner hash
-    other = render_law(mpc.tree, "ctl2", fixed=mpc.fx, formats=("f32", "q31"))
+    other = render_law(mpc.tree, "ctl2", formats=FORMATS)
     assert other["ctl2_law.c"].replace("ctl2", "dimpc").replace("CTL2", "DIMPC").split("\n")[1:] \
         == c.split("\n")[1:]
 
 
 def test_cdef_is_plain_and_matches_the_header(mpc):
-    cd = law_cdef(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=mpc.fx)
+    cd = law_cdef(mpc.tree, "dimpc", formats=FORMATS)
     assert "#include" not in cd and "#if" not in cd
     assert not re.search(r"#define \w+\(", cd)
-    h = render_law(mpc.tree, "dimpc", formats=("f32", "q31"), fixed=mpc.fx)["dimpc_law.h"]
+    h = render_law(mpc.tree, "dimpc", formats=FORMATS)["dimpc_law.h"]
+    for fmt in FORMATS:
+        assert f"dimpc_law_step_{fmt}(" in cd
     for line in cd.splitlines():
         if line and not line.startswith("typedef"):
             assert line in h, line
@@ -284,6 +292,8 @@ def test_byte_budget_and_bad_arguments(mpc, tmp_path):
     st = mpc.tree.stats
     with pytest.raises(BudgetExceededError, match=rf"max_bytes = {st.bytes_q31 - 1} .* {st.bytes_q31}"):
         render_law(mpc.tree, "x", formats=("q31",), fixed=mpc.fx, budget=Budget(max_bytes=st.bytes_q31 - 1))
+    assert st.bytes_q15 < st.bytes_q31
+    render_law(mpc.tree, "x", formats=("q15",), budget=Budget(max_bytes=st.bytes_q15))
     render_law(mpc.tree, "x", formats=("f32",), budget=Budget(max_bytes=st.bytes_f32))
     with pytest.raises(ValueError, match="name"):
         render_law(mpc.tree, "1bad-name")

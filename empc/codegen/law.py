@@ -4,7 +4,8 @@ Output files (law name ``ctl``):
 
 * ``ctl_law.h`` — sizes, Q-format exponents and the entry points
   ``ctl_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)`` and/or
-  ``ctl_law_step_q31(const q31_t *theta, q31_t *u, uint16_t *law_index)``;
+  ``ctl_law_step_q31(const q31_t *theta, q31_t *u, uint16_t *law_index)`` (Q31 tables) and
+  ``ctl_law_step_q15(...)`` (Q15 coefficient tables, same q31 arguments);
 * ``ctl_law.c`` — ``static const`` tables with fixed-width types and the glue calling
   ``c_runtime/empc_law.c``;
 * ``empc_types.h``, ``empc_fixed.{h,c}``, ``empc_law.{h,c}`` copied verbatim.
@@ -31,30 +32,43 @@ from .render import banner, c_float32, c_ident, c_int, environment, runtime_sour
 __all__ = ["RUNTIME_FILES", "FORMATS", "render_law", "generate_law", "law_cdef", "build_c_law", "CLaw"]
 
 RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "empc_law.c")
-FORMATS = ("f32", "q31")
+FORMATS = ("f32", "q31", "q15")
+_BITS = {"q31": 31, "q15": 15}
 _F32_MAX = float(np.finfo(np.float32).max)
 
 
 def _check(tree, name, formats, fixed):
+    """Validate; returns (formats, {format: FixedLaw}) with defaults quantised here."""
     if not isinstance(tree, LawTree):
         raise ValueError(f"tree must be a LawTree, got {type(tree).__name__}")
     c_ident(name, "name")
     formats = tuple(formats)
     if not formats or any(f not in FORMATS for f in formats) or len(set(formats)) != len(formats):
         raise ValueError(f"formats must be a non-empty subset of {FORMATS}, got {formats!r}")
-    if "q31" in formats:
-        if fixed is None:
-            fixed = quantise_tree(tree)
-        elif not isinstance(fixed, FixedLaw) or fixed.tree is not tree:
-            raise ValueError("fixed must be the FixedLaw of this tree (quantise_tree(tree))")
-        if tree.p > 255 or tree.n_u > 255:
-            raise ValueError(f"tree: Q31 tables need p and n_u <= 255, got p={tree.p}, n_u={tree.n_u}")
+    given = () if fixed is None else (fixed,) if isinstance(fixed, FixedLaw) else tuple(fixed)
+    by_bits = {}
+    for fx in given:
+        if not isinstance(fx, FixedLaw) or fx.tree is not tree:
+            raise ValueError("fixed must be FixedLaw(s) of this tree (quantise_tree(tree, ...))")
+        by_bits[fx.coef_bits] = fx
+    tabs = {}
+    for f in formats:
+        if f in _BITS:
+            b = _BITS[f]
+            tabs[f] = by_bits[b] if b in by_bits else quantise_tree(
+                tree, *((next(iter(tabs.values())).theta_exp, next(iter(tabs.values())).u_exp)
+                        if tabs else (None, None)), coef_bits=b)
+    if len({(tuple(t.theta_exp), tuple(t.u_exp)) for t in tabs.values()}) > 1:
+        raise ValueError("fixed: the q31 and q15 tables must use the same theta_exp/u_exp "
+                         "(the header states one set of formats)")
+    if tabs and (tree.p > 255 or tree.n_u > 255):
+        raise ValueError(f"tree: fixed-point tables need p and n_u <= 255, got p={tree.p}, n_u={tree.n_u}")
     st = tree.stats
     for what, v in (("n_nodes", st.n_nodes), ("n_planes", st.n_planes), ("n_laws", st.n_laws),
                     ("n_feas", st.n_feas), ("p", st.p), ("n_u", st.n_u)):
         if v > 0xFFFF:
             raise ValueError(f"tree.{what} = {v} does not fit uint16")
-    return formats, fixed
+    return formats, tabs
 
 
 def _f32(v):
@@ -69,7 +83,8 @@ def _array(arrays, ctype, name, values, fmt):
     values = list(np.ravel(values))
     if not values:
         return "0"
-    f = {"f32": _f32, "i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64),
+    f = {"f32": _f32, "i16": lambda v: c_int(v, 16), "i32": lambda v: c_int(v, 32),
+         "i64": lambda v: c_int(v, 64),
          "u16": lambda v: f"{int(v)}u", "u8": lambda v: f"{int(v)}u"}[fmt]
     vals = [f(v) for v in values]
     arrays.append(dict(ctype=ctype, name=name, n=len(vals),
@@ -77,7 +92,7 @@ def _array(arrays, ctype, name, values, fmt):
     return name
 
 
-def _context(tree: LawTree, name: str, formats, fixed: FixedLaw | None) -> dict:
+def _context(tree: LawTree, name: str, formats, fixed: dict) -> dict:
     st = tree.stats
     p, nu = tree.p, tree.n_u
     pre = f"{name}_law"
@@ -107,26 +122,26 @@ def _context(tree: LawTree, name: str, formats, fixed: FixedLaw | None) -> dict:
                 _array(arrays, "float32_t", f"{q}_law", law, "f32"),
                 _array(arrays, "float32_t", f"{q}_law_center", tree.law_center, "f32"), ni, nj]
         tables.append(dict(ctype="empc_law_f32_t", name=q, sizes=sizes, pointers=ptrs))
-    if "q31" in formats:
-        fx = fixed
-        q = f"{pre}_q31"
+    for fmt, fx in fixed.items():
+        q = f"{pre}_{fmt}"
+        ct, cf = ("q31_t", "i32") if fmt == "q31" else ("q15_t", "i16")
         ptrs = [_array(arrays, "q31_t", f"{q}_theta_min", fx.theta_min_q, "i32"),
                 _array(arrays, "q31_t", f"{q}_theta_max", fx.theta_max_q, "i32"),
                 _array(arrays, "q31_t", f"{q}_u_min", fx.u_min_q, "i32"),
                 _array(arrays, "q31_t", f"{q}_u_max", fx.u_max_q, "i32"),
                 _array(arrays, "q31_t", f"{q}_u_safe", fx.u_safe_q, "i32"),
-                _array(arrays, "q31_t", f"{q}_plane_coef", fx.plane_coef, "i32"),
+                _array(arrays, ct, f"{q}_plane_coef", fx.plane_coef, cf),
                 _array(arrays, "q63_t", f"{q}_plane_off", fx.plane_off, "i64"),
-                _array(arrays, "q31_t", f"{q}_feas_coef", fx.feas_coef, "i32"),
+                _array(arrays, ct, f"{q}_feas_coef", fx.feas_coef, cf),
                 _array(arrays, "q63_t", f"{q}_feas_off", fx.feas_off, "i64"),
-                _array(arrays, "q31_t", f"{q}_law_coef", fx.law_coef, "i32"),
+                _array(arrays, ct, f"{q}_law_coef", fx.law_coef, cf),
                 _array(arrays, "q63_t", f"{q}_law_bias", fx.law_bias, "i64"),
                 _array(arrays, "uint8_t", f"{q}_law_rsh", fx.law_rsh, "u8"), ni, nj]
-        tables.append(dict(ctype="empc_law_q31_t", name=q, sizes=sizes, pointers=ptrs))
-        inputs.update(q31=dict(theta_exp=fx.theta_exp, u_exp=fx.u_exp, plane_coef=fx.plane_coef,
-                               plane_off=[int(v) for v in fx.plane_off], law_coef=fx.law_coef,
-                               law_bias=[int(v) for v in fx.law_bias.ravel()], law_rsh=fx.law_rsh,
-                               feas_coef=fx.feas_coef, feas_off=[int(v) for v in fx.feas_off]))
+        tables.append(dict(ctype=f"empc_law_{fmt}_t", name=q, sizes=sizes, pointers=ptrs))
+        inputs[fmt] = dict(theta_exp=fx.theta_exp, u_exp=fx.u_exp, plane_coef=fx.plane_coef,
+                           plane_off=[int(v) for v in fx.plane_off], law_coef=fx.law_coef,
+                           law_bias=[int(v) for v in fx.law_bias.ravel()], law_rsh=fx.law_rsh,
+                           feas_coef=fx.feas_coef, feas_off=[int(v) for v in fx.feas_off])
     pwa = tree.pwa
     return dict(
         banner=banner(inputs), name=name, NAME=name.upper(), formats=list(formats), p=p, n_u=nu,
@@ -134,12 +149,12 @@ def _context(tree: LawTree, name: str, formats, fixed: FixedLaw | None) -> dict:
         n_planes=st.n_planes, n_feas=st.n_feas,
         theta_names=list(pwa.theta_names) or [f"theta{j}" for j in range(p)],
         u_names=list(pwa.u_names) or [f"u{i}" for i in range(nu)],
-        theta_exp=[int(v) for v in fixed.theta_exp] if fixed is not None else [],
-        u_exp=[int(v) for v in fixed.u_exp] if fixed is not None else [],
+        theta_exp=[int(v) for v in next(iter(fixed.values())).theta_exp] if fixed else [],
+        u_exp=[int(v) for v in next(iter(fixed.values())).u_exp] if fixed else [],
         arrays=arrays, tables=tables)
 
 
-def render_law(tree: LawTree, name: str, *, formats=("f32",), fixed: FixedLaw | None = None,
+def render_law(tree: LawTree, name: str, *, formats=("f32",), fixed=None,
                budget: Budget | None = None, with_runtime: bool = True) -> dict[str, str]:
     """Render the law; returns ``{file name: text}`` (deterministic: same input, same bytes).
 
@@ -148,10 +163,11 @@ def render_law(tree: LawTree, name: str, *, formats=("f32",), fixed: FixedLaw | 
     tree : LawTree
     name : str
         Controller name (a C identifier), the prefix of every generated symbol.
-    formats : subset of ``("f32", "q31")``
-        Table formats to emit (float32 by default).
-    fixed : FixedLaw, optional
-        Q31 tables (default ``quantise_tree(tree)``).
+    formats : subset of ``("f32", "q31", "q15")``
+        Table formats to emit (float32 by default; ``q15`` = Q15 coefficient tables with q31
+        parameters and outputs).
+    fixed : FixedLaw or sequence of FixedLaw, optional
+        Fixed-point tables (default ``quantise_tree(tree, coef_bits=31 or 15)``).
     budget : Budget, optional
         ``max_bytes`` is checked against the tables of every emitted format.
     """
@@ -161,6 +177,8 @@ def render_law(tree: LawTree, name: str, *, formats=("f32",), fixed: FixedLaw | 
             budget.check("max_bytes", tree.stats.bytes_f32)
         if "q31" in formats:
             budget.check("max_bytes", tree.stats.bytes_q31)
+        if "q15" in formats:
+            budget.check("max_bytes", tree.stats.bytes_q15)
     ctx = _context(tree, name, formats, fixed)
     env = environment()
     files = {
@@ -177,7 +195,7 @@ def generate_law(tree: LawTree, out_dir: str | os.PathLike, name: str, **kw) -> 
     return write_directory(out_dir, render_law(tree, name, **kw))
 
 
-def law_cdef(tree: LawTree, name: str, *, formats=("f32",), fixed: FixedLaw | None = None) -> str:
+def law_cdef(tree: LawTree, name: str, *, formats=("f32",), fixed=None) -> str:
     """cffi ``cdef`` text of the generated API: the header's declarations without
     ``#include``/guards, plus the three typedefs they use."""
     formats, fixed = _check(tree, name, formats, fixed)
@@ -186,7 +204,10 @@ def law_cdef(tree: LawTree, name: str, *, formats=("f32",), fixed: FixedLaw | No
 
 
 class CLaw:
-    """A compiled law loaded through cffi, with batch evaluation helpers."""
+    """A compiled law loaded through cffi, with batch evaluation helpers.
+
+    ``fixed`` maps ``"q31"``/``"q15"`` to the :class:`FixedLaw` the tables came from.
+    """
 
     def __init__(self, tree, fixed, name, formats, ffi, lib, out_dir):
         self.tree, self.fixed, self.name, self.formats = tree, fixed, name, formats
@@ -218,9 +239,13 @@ class CLaw:
         """``(U int32, law, status)`` of ``<name>_law_step_q31`` on q31 rows."""
         return self._run(getattr(self.lib, f"{self.name}_law_step_q31"), X, "q31_t", np.int32)
 
+    def eval_q15(self, X):
+        """``(U int32, law, status)`` of ``<name>_law_step_q15`` (Q15 tables) on q31 rows."""
+        return self._run(getattr(self.lib, f"{self.name}_law_step_q15"), X, "q31_t", np.int32)
+
 
 def build_c_law(tree: LawTree, workdir: str | os.PathLike, name: str, *, formats=FORMATS,
-                fixed: FixedLaw | None = None,
+                fixed=None,
                 extra_compile_args: tuple[str, ...] = ("-O2", "-ffp-contract=off"),
                 sanitize: bool = True) -> CLaw:
     """Generate, strictly compile (``-std=c99 -Wall -Wextra -Wpedantic -Werror``) and load
@@ -238,11 +263,11 @@ def build_c_law(tree: LawTree, workdir: str | os.PathLike, name: str, *, formats
     formats, fixed = _check(tree, name, formats, fixed)
     tag = uuid.uuid4().hex[:12]
     root = Path(workdir) / f"law_{tag}"
-    out = generate_law(tree, root / "gen", name, formats=formats, fixed=fixed)
+    out = generate_law(tree, root / "gen", name, formats=formats, fixed=tuple(fixed.values()))
     c_files = sorted(out.glob("*.c"))
     compile_strict(c_files, out)
     ffi = cffi.FFI()
-    ffi.cdef(law_cdef(tree, name, formats=formats, fixed=fixed))
+    ffi.cdef(law_cdef(tree, name, formats=formats, fixed=tuple(fixed.values())))
     modname = f"_empc_law_{name}_{tag}"
     san = ["-fsanitize=undefined", "-fsanitize-undefined-trap-on-error"] if sanitize else []
     ffi.set_source(modname, f'#include "{name}_law.h"\n', sources=[str(p) for p in c_files],

@@ -13,7 +13,8 @@ Hyperplanes (tree nodes and feasibility rows)
 ---------------------------------------------
 :math:`a^\\top\\theta \\le b` becomes :math:`\\sum_j C_j X_j \\le D` with
 :math:`C_j = \\operatorname{rnd}(a_j 2^{E_j-31+\\sigma})`, :math:`D = \\operatorname{rnd}(b\\,2^{\\sigma})`
-and the per-row shift :math:`\\sigma` the largest with :math:`\\sum_j|a_j|2^{E_j-31+\\sigma}\\le 2^{30}`;
+and the per-row shift :math:`\\sigma` the largest with :math:`\\sum_j|a_j|2^{E_j-31+\\sigma}\\le 2^{30}`
+and :math:`|C_j| \\le 2^{b}-1` (:math:`b` = ``coef_bits``, 31 or 15);
 then :math:`|\\sum_j C_jX_j| < 2^{62}` and the test is exact integer arithmetic in 64 bits.
 Its error against the exact test is at most :math:`\\tfrac12(\\sum_j \\max|X_j| + 1)` units,
 i.e. :math:`\\delta = \\tfrac12(\\sum_j\\max|X_j|+1)2^{-\\sigma}` in normalised parameter units
@@ -24,7 +25,8 @@ Laws
 :math:`U_i = \\operatorname{sat}_{q31}(\\operatorname{rnd}((\\sum_j C_{ij}X_j + B_i)2^{-r_i}))`,
 :math:`C_{ij} = \\operatorname{rnd}(K_{ij}2^{E_j-F_i+r_i})`,
 :math:`B_i = \\operatorname{rnd}(k_i 2^{31-F_i+r_i})` with :math:`r_i\\in[0,62]` the largest shift
-with :math:`\\sum_j|C_{ij}|2^{31}+|B_i|\\le 2^{62}` (``empc_affine_q31``'s table bound), then
+with :math:`\\sum_j|C_{ij}|2^{31}+|B_i|\\le 2^{62}` (``empc_affine_q31``'s table bound) and
+:math:`|C_{ij}|\\le 2^{b}-1`, then
 clipped to the output bounds rounded inward. rnd is round half away from zero — the one rule
 of ``c_runtime/empc_fixed.h``.
 
@@ -111,6 +113,8 @@ class FixedLaw:
         The first term in output LSB.
     plane_delta : float
         :math:`\\delta`, normalised units.
+    coef_bits : int
+        31 (``q31_t`` coefficient tables) or 15 (``q15_t``).
     tree : LawTree
     """
 
@@ -131,7 +135,8 @@ class FixedLaw:
     bound: np.ndarray
     bound_law_lsb: np.ndarray
     plane_delta: float
-    tree: LawTree = field(compare=False, repr=False)
+    coef_bits: int = 31
+    tree: LawTree = field(compare=False, repr=False, default=None)
 
     def __post_init__(self):
         for n in ("theta_exp", "u_exp", "theta_min_q", "theta_max_q", "u_min_q", "u_max_q",
@@ -185,7 +190,7 @@ class FixedLaw:
         return U, law.astype(np.int64), status
 
 
-def _plane_q(A, b, E):
+def _plane_q(A, b, E, coef_max=Q31_MAX):
     """Quantise rows ``A θ <= b`` (see the module docstring); returns (C, D, sigma)."""
     H, p = A.shape
     C = np.zeros((H, p), np.int64)
@@ -196,7 +201,10 @@ def _plane_q(A, b, E):
         tot = np.abs(g).sum()
         if tot == 0:
             raise ValueError(f"hyperplane {h} has a zero normal")
-        s = int(math.floor(math.log2(2.0 ** 30 / tot)))
+        s = min(int(math.floor(math.log2(2.0 ** 30 / tot))),
+                int(math.floor(math.log2(coef_max / np.abs(g).max()))))
+        while int(np.abs(rnd(g * 2.0 ** s)).max()) > coef_max:
+            s -= 1
         C[h] = rnd(g * 2.0 ** s)
         d = b[h] * 2.0 ** s
         if abs(d) >= 2.0 ** 62:
@@ -207,8 +215,12 @@ def _plane_q(A, b, E):
     return C, D, sig
 
 
-def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None) -> FixedLaw:
-    """Q31 tables of ``tree`` (module docstring); exponents chosen unless given.
+def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None, coef_bits: int = 31) -> FixedLaw:
+    """Fixed-point tables of ``tree`` (module docstring); exponents chosen unless given.
+
+    ``coef_bits`` is 31 (``q31_t`` coefficients) or 15 (``q15_t`` coefficients: half the
+    coefficient bytes, each row's shift then limited by its largest coefficient, so the
+    error bound grows by about ``2^16 / p``). Parameters and outputs are q31 either way.
 
     Raises
     ------
@@ -218,6 +230,9 @@ def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None) -> FixedLaw:
     """
     if not isinstance(tree, LawTree):
         raise ValueError(f"tree must be a LawTree, got {type(tree).__name__}")
+    if coef_bits not in (15, 31) or isinstance(coef_bits, bool):
+        raise ValueError(f"coef_bits must be 15 or 31, got {coef_bits!r}")
+    cmax = (1 << coef_bits) - 1
     p, nu = tree.p, tree.n_u
     pwa = tree.pwa
     mth = np.maximum(np.abs(tree.theta_min), np.abs(tree.theta_max))
@@ -261,9 +276,9 @@ def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None) -> FixedLaw:
     umax_q = np.clip(umax_q, -Q31_MAX, Q31_MAX).astype(np.int64)
     usafe_q = np.clip(rnd(tree.u_safe * uq), umin_q, umax_q)
     # hyperplanes
-    Pc, Pd, Ps = _plane_q(tree.planes[:, :-1], tree.planes[:, -1], E)
+    Pc, Pd, Ps = _plane_q(tree.planes[:, :-1], tree.planes[:, -1], E, cmax)
     fh = tree.feas[:, -1] + tree.feas_tol
-    Fc, Fd, _ = _plane_q(tree.feas[:, :-1], fh, E)
+    Fc, Fd, _ = _plane_q(tree.feas[:, :-1], fh, E, cmax)
     xmax = np.maximum(np.abs(tmin_q), np.abs(tmax_q)).astype(float)
     delta = float(((0.5 * (xmax.sum() + 1.0)) * 2.0 ** (-Ps.astype(float))).max()) if Ps.size else 0.0
     # laws
@@ -282,7 +297,7 @@ def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None) -> FixedLaw:
             while r >= 0:
                 Cq = rnd(G * 2.0 ** r)
                 Bq = int(rnd(kb * 2.0 ** r))
-                if int(np.abs(Cq).max(initial=0)) <= Q31_MAX and \
+                if int(np.abs(Cq).max(initial=0)) <= cmax and \
                         int(np.abs(Cq).sum()) * (1 << 31) + abs(Bq) <= lim:
                     break
                 r -= 1
@@ -297,4 +312,4 @@ def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None) -> FixedLaw:
                     u_min_q=umin_q, u_max_q=umax_q, u_safe_q=usafe_q,
                     plane_coef=Pc, plane_off=Pd, feas_coef=Fc.reshape(-1, p), feas_off=Fd,
                     law_coef=LC, law_bias=LB, law_rsh=LR, bound=bound, bound_law_lsb=lsb,
-                    plane_delta=delta, tree=tree)
+                    plane_delta=delta, coef_bits=coef_bits, tree=tree)

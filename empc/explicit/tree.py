@@ -85,8 +85,9 @@ class TreeStats:
         Longest root-to-leaf path (hyperplane tests per sample, worst case).
     n_nodes, n_leaves, n_planes, n_feas : int
         Tree nodes, leaves, stored hyperplanes (each once) and feasibility rows.
-    bytes_f32, bytes_q31 : int
-        Bytes of the constant tables in the float32 and the Q31 layout (see ``docs/explicit.md``).
+    bytes_f32, bytes_q31, bytes_q15 : int
+        Bytes of the constant tables in the float32, Q31 and Q15-coefficient layouts (see
+        ``docs/explicit.md``).
     macs : int
         Worst-case multiply-adds per sample: ``depth·p + n_feas·p + n_u·p``.
     """
@@ -102,6 +103,7 @@ class TreeStats:
     n_u: int
     bytes_f32: int
     bytes_q31: int
+    bytes_q15: int
     macs: int
 
     @staticmethod
@@ -110,8 +112,10 @@ class TreeStats:
             + 4 * n_nodes
         q31 = (4 * (2 * p + 3 * n_u) + (n_planes + n_feas) * (4 * p + 8)
                + n_laws * n_u * (4 * p + 8 + 1) + 4 * n_nodes)
+        q15 = (4 * (2 * p + 3 * n_u) + (n_planes + n_feas) * (2 * p + 8)
+               + n_laws * n_u * (2 * p + 8 + 1) + 4 * n_nodes)
         return TreeStats(n_regions, n_laws, depth, n_nodes, n_leaves, n_planes, n_feas, p, n_u,
-                         f32, q31, depth * p + n_feas * p + n_u * p)
+                         f32, q31, q15, depth * p + n_feas * p + n_u * p)
 
 
 @dataclass(frozen=True)
