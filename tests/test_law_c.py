@@ -337,3 +337,83 @@ def test_generated_sources_cross_compile_for_cortex_m4f(mpc, tmp_path):
         # no writable data (tables in flash), no heap, no stdio
         assert not re.search(r" [dDbB] ", nm.stdout), nm.stdout
         assert not re.search(r"\b(malloc|free|printf|puts)\b", nm.stdout)
+
+
+_BROKEN_C = r"""
+#include "empc_law.h"
+static const float32_t lo[1] = {-1.0f}, hi[1] = {1.0f}, umin[1] = {-2.0f}, umax[1] = {2.0f};
+static const float32_t usafe[1] = {0.25f};
+static const float32_t plane[2] = {1.0f, 0.0f};
+static const float32_t law[2] = {1.0f, 0.0f}, centre[1] = {0.0f};
+static const uint16_t idx_ok[3] = {0u, 0u, 0u}, jump_ok[3] = {1u, 0u, 0u};
+static const uint16_t idx_bad_plane[3] = {7u, 0u, 0u};
+static const uint16_t jump_far[3] = {9u, 0u, 0u};
+static const uint16_t idx_bad_law[3] = {0u, 3u, 3u};
+static const q31_t qlo[1] = {-1000}, qhi[1] = {1000}, qu[1] = {5}, qumin[1] = {-100}, qumax[1] = {100};
+static const q31_t qplane[1] = {1}, qlaw[1] = {1};
+static const q63_t qoff[1] = {0}, qbias[1] = {0};
+static const uint8_t qrsh[1] = {0};
+empc_status_t run_f32(int which, float x, float *u, uint16_t *law_index)
+{
+    const uint16_t *idx = which == 1 ? idx_bad_plane : which == 3 ? idx_bad_law : idx_ok;
+    const uint16_t *jmp = which == 2 ? jump_far : jump_ok;
+    empc_law_f32_t t = {1u, 1u, 3u, 1u, 1u, 0u, lo, hi, umin, umax, usafe, plane, 0, law,
+                        centre, 0, 0};
+    float32_t th[1], tc[1];
+    t.node_index = idx;
+    t.node_jump = jmp;
+    th[0] = x;
+    return empc_law_eval_f32(&t, th, tc, u, law_index);
+}
+empc_status_t run_q31(int which, int32_t x, int32_t *u, uint16_t *law_index)
+{
+    const uint16_t *idx = which == 1 ? idx_bad_plane : which == 3 ? idx_bad_law : idx_ok;
+    const uint16_t *jmp = which == 2 ? jump_far : jump_ok;
+    empc_law_q31_t t = {1u, 1u, 3u, 1u, 1u, 0u, qlo, qhi, qumin, qumax, qu, qplane, qoff, 0, 0,
+                        qlaw, qbias, qrsh, 0, 0};
+    q31_t th[1], tc[1];
+    t.node_index = idx;
+    t.node_jump = jmp;
+    th[0] = x;
+    return empc_law_eval_q31(&t, th, tc, u, law_index);
+}
+"""
+
+
+def test_inconsistent_tables_give_the_safe_output_not_a_crash(tmp_path):
+    import importlib.util
+    import uuid
+
+    import cffi
+
+    from empc.observer.cbuild import compile_strict
+    src = tmp_path / "broken.c"
+    src.write_text(_BROKEN_C)
+    for n in ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "empc_law.c"):
+        (tmp_path / n).write_text((RUNTIME_DIR / n).read_text())
+    compile_strict([src, tmp_path / "empc_law.c"], tmp_path)
+    ffi = cffi.FFI()
+    ffi.cdef("typedef uint32_t empc_status_t;\n"
+             "empc_status_t run_f32(int which, float x, float *u, uint16_t *law_index);\n"
+             "empc_status_t run_q31(int which, int32_t x, int32_t *u, uint16_t *law_index);\n")
+    mod = f"_empc_law_broken_{uuid.uuid4().hex[:12]}"
+    ffi.set_source(mod, '#include "empc_law.h"\n' + _BROKEN_C.split('#include "empc_law.h"', 1)[1],
+                   sources=[str(tmp_path / "empc_law.c"), str(tmp_path / "empc_fixed.c")],
+                   include_dirs=[str(tmp_path)],
+                   extra_compile_args=["-std=c99", "-fno-wrapv", "-fsanitize=undefined",
+                                       "-fsanitize-undefined-trap-on-error"])
+    spec = importlib.util.spec_from_file_location(mod, ffi.compile(tmpdir=str(tmp_path / "b")))
+    m = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(m)
+    u = m.ffi.new("float *")
+    uq = m.ffi.new("int32_t *")
+    li = m.ffi.new("uint16_t *")
+    # consistent table: a.θ <= 0 goes left (law 0 at node 1); u = θ
+    assert m.lib.run_f32(0, -0.5, u, li) == 0 and u[0] == -0.5 and li[0] == 0
+    assert m.lib.run_f32(0, 5.0, u, li) == STATUS_CLAMPED and u[0] == 1.0
+    assert m.lib.run_q31(0, -7, uq, li) == 0 and uq[0] == -7
+    for which in (1, 2, 3):
+        assert m.lib.run_f32(which, 0.5, u, li) & (1 << 4)  # EMPC_STATUS_BAD_ARG
+        assert u[0] == 0.25 and li[0] == NO_LAW
+        assert m.lib.run_q31(which, 3, uq, li) & (1 << 4)
+        assert uq[0] == 5 and li[0] == NO_LAW
