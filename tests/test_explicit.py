@@ -11,7 +11,8 @@ import pytest
 from empc.explicit import (NO_LAW, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_MEAS_NAN, Budget,
                            BudgetExceededError, build_tree, clip_saturated, first_move_law,
                            merge_laws, simplify)
-from empc.explicit.geometry import box_map, to_t, vertices
+from empc.explicit.geometry import box_map, to_t
+from empc.explicit.sampling import facet_samples, region_samples
 from empc.mpqp import MPQPSolution, solve
 from empc.mpqp.problems import double_integrator, nutrunner
 
@@ -34,40 +35,6 @@ def hp60():
     sol = _solve(nutrunner("hp60"))
     pwa = simplify(sol)
     return sol, pwa, build_tree(pwa)
-
-
-def region_samples(pwa, per_region, seed):
-    """Random convex combinations of each region's vertices (strictly inside, any p)."""
-    rng = np.random.default_rng(seed)
-    c, s = box_map(pwa.theta_min, pwa.theta_max)
-    out = []
-    for Ei, ei, ci in zip(pwa.E, pwa.e, pwa.center):
-        Et, et = to_t(Ei, ei, c, s)
-        V = vertices(Et, et, (ci - c) / s)
-        W = rng.dirichlet(np.ones(V.shape[0]), per_region)
-        out.append(c + s * (W @ V))
-    return np.vstack(out)
-
-
-def facet_samples(sol, pwa, n_per_facet, seed):
-    """Points on interior facets (shared by two regions): facet point ± 1e-12 jitter."""
-    from empc.mpqp.lp import chebyshev
-    rng = np.random.default_rng(seed)
-    c, s = box_map(pwa.theta_min, pwa.theta_max)
-    pts = []
-    for Ei, ei in zip(pwa.E, pwa.e):
-        Et, et = to_t(Ei, ei, c, s)
-        for j in range(Et.shape[0]):
-            keep = np.arange(Et.shape[0]) != j
-            ctr, r = chebyshev(Et[keep], et[keep], eq_row=Et[j], eq_rhs=et[j], rmax=2.0)
-            if ctr is None or not r > 1e-6 or np.any(np.abs(ctr) >= 1 - 1e-9):
-                continue
-            for _ in range(n_per_facet):
-                d = rng.standard_normal(ctr.size)
-                d -= (d @ Et[j]) * Et[j]
-                pt = ctr + 0.5 * r * d / max(np.linalg.norm(d), 1e-300)
-                pts.append(c + s * pt)
-    return np.array(pts)
 
 
 # ---------------------------------------------------------------------------------------
@@ -182,7 +149,7 @@ def test_tree_is_exact_on_the_nutrunner_regions(hp60):
 
 def test_on_facets_the_tree_picks_one_of_the_two_laws_and_the_law_is_continuous(di5):
     sol, pwa, tree = di5
-    Th = facet_samples(sol, pwa, 3, seed=5)
+    Th = facet_samples(pwa, 3, seed=5)
     assert Th.shape[0] > 100
     U, law, st = tree.evaluate_batch(Th)
     z = np.clip(sol.evaluate_batch(Th)[:, 0], -1, 1)
@@ -258,3 +225,24 @@ def test_budgets_fail_loudly_with_the_figure(di5):
     t2 = build_tree(pwa, budget=Budget(max_regions=43, max_laws=9, max_depth=8,
                                         max_bytes=tree.stats.bytes_f32))
     np.testing.assert_array_equal(t2.node_index, tree.node_index)
+
+
+def test_quantisation_and_sampling_reject_bad_arguments(di5):
+    from empc.explicit import quantise_tree
+    _, pwa, tree = di5
+    with pytest.raises(ValueError, match="coef_bits"):
+        quantise_tree(tree, coef_bits=16)
+    with pytest.raises(ValueError, match="theta_exp"):
+        quantise_tree(tree, theta_exp=[3, 3])  # 2^3 < 10: does not cover the box
+    with pytest.raises(ValueError, match="u_exp"):
+        quantise_tree(tree, u_exp=[0])         # 2^0 = 1 is not above |u| = 1
+    with pytest.raises(ValueError, match="tree must be a LawTree"):
+        quantise_tree(pwa)
+    with pytest.raises(ValueError, match="Theta must have 2 columns"):
+        tree.evaluate_batch(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="per_region"):
+        region_samples(pwa, 0)
+    with pytest.raises(ValueError, match="pwa must be a PiecewiseAffineLaw"):
+        build_tree(tree)
+    fx = quantise_tree(tree, theta_exp=[5, 4], u_exp=[2])  # wider formats than needed work
+    assert fx.bound[0] > quantise_tree(tree).bound[0]

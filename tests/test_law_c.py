@@ -20,12 +20,12 @@ from empc.discretise import discretise
 from empc.explicit import (NO_LAW, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_MEAS_NAN, Budget,
                            BudgetExceededError, build_tree, simplify)
 from empc.explicit.fixed import quantise_tree
+from empc.explicit.sampling import facet_samples, region_samples
 from empc.mpc import Bound, Input, Interval, MPCSpec, Track, condense, solve_condensed, solve_direct
 from empc.mpqp import solve, verify
 from empc.mpqp.problems import double_integrator, nutrunner
 from empc.observer.cbuild import CompilerNotFound, STRICT_FLAGS
 
-from test_explicit import facet_samples, region_samples
 
 
 def _solve(prob):
@@ -126,7 +126,7 @@ def test_three_way_inside_the_box(mpc):
 
 
 def test_three_way_on_region_boundaries(mpc):
-    Th = facet_samples(mpc.sol, mpc.pwa, 4, seed=1)
+    Th = facet_samples(mpc.pwa, 4, seed=1)
     assert Th.shape[0] >= 500
     cm = mpc.cmpc
     U_py, _, st_py = mpc.tree.evaluate_batch(Th)
