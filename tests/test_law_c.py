@@ -159,6 +159,21 @@ def test_three_way_outside_the_box_is_clamped(mpc):
     assert np.abs(U_py[out] - U_qp).max() < 1e-8
 
 
+def test_float32_c_is_bit_exact_with_the_python_float32_model(mpc, di5, hp60):
+    for case in (mpc, di5, hp60):
+        Th = np.vstack([region_samples(case.pwa, 10_000 // case.pwa.n_regions + 1, seed=7),
+                        facet_samples(case.pwa, 2, seed=8),
+                        _box_points(case, 3000, seed=9, spread=0.3)])
+        Th[:4, 0] = [np.nan, np.inf, -np.inf, 1e39]  # 1e39 is +inf in float32
+        assert Th.shape[0] >= 10_000
+        U_c, law_c, st_c = case.c.eval_f32(Th)
+        U_m, law_m, st_m = case.tree.evaluate_batch_f32(Th)
+        np.testing.assert_array_equal(U_c, U_m)
+        np.testing.assert_array_equal(law_c, law_m)
+        np.testing.assert_array_equal(st_c, st_m)
+        assert np.all(st_c[:4] == STATUS_FALLBACK | STATUS_MEAS_NAN)
+
+
 @pytest.mark.parametrize("fmt", ["q31", "q15"])
 def test_fixed_point_is_bit_exact_and_within_its_bound(mpc, di5, hp60, fmt):
     cases = ((mpc, 0.3), (di5, 0.3)) + (((hp60, 0.0),) if fmt == "q31" else ())

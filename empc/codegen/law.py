@@ -108,19 +108,10 @@ def _context(tree: LawTree, name: str, formats, fixed: dict) -> dict:
                   u_safe=tree.u_safe)
     if "f32" in formats:
         q = f"{pre}_f32"
-        feas = tree.feas.copy()
-        feas[:, -1] += tree.feas_tol
-        kc = np.einsum("lij,lj->li", tree.K, tree.law_center) + tree.k
-        law = np.concatenate([tree.K, kc[:, :, None]], axis=2)
-        ptrs = [_array(arrays, "float32_t", f"{q}_theta_min", tree.theta_min, "f32"),
-                _array(arrays, "float32_t", f"{q}_theta_max", tree.theta_max, "f32"),
-                _array(arrays, "float32_t", f"{q}_u_min", tree.u_min, "f32"),
-                _array(arrays, "float32_t", f"{q}_u_max", tree.u_max, "f32"),
-                _array(arrays, "float32_t", f"{q}_u_safe", tree.u_safe, "f32"),
-                _array(arrays, "float32_t", f"{q}_plane", tree.planes, "f32"),
-                _array(arrays, "float32_t", f"{q}_feas", feas, "f32"),
-                _array(arrays, "float32_t", f"{q}_law", law, "f32"),
-                _array(arrays, "float32_t", f"{q}_law_center", tree.law_center, "f32"), ni, nj]
+        T = tree.f32_tables()
+        ptrs = [_array(arrays, "float32_t", f"{q}_{key}", T[key], "f32")
+                for key in ("theta_min", "theta_max", "u_min", "u_max", "u_safe", "plane", "feas",
+                            "law", "law_center")] + [ni, nj]
         tables.append(dict(ctype="empc_law_f32_t", name=q, sizes=sizes, pointers=ptrs))
     for fmt, fx in fixed.items():
         q = f"{pre}_{fmt}"
@@ -215,7 +206,8 @@ class CLaw:
 
     def _run(self, fn, X, ctype, dtype):
         ffi = self.ffi
-        X = np.ascontiguousarray(np.atleast_2d(X), dtype=dtype)
+        with np.errstate(over="ignore", invalid="ignore"):  # |θ| > FLT_MAX is +-inf in C too
+            X = np.ascontiguousarray(np.atleast_2d(X), dtype=dtype)
         N, p = X.shape
         if p != self.tree.p:
             raise ValueError(f"theta must have {self.tree.p} columns, got {X.shape}")

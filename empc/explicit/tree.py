@@ -246,6 +246,78 @@ class LawTree:
         status = np.where(finite, status, STATUS_FALLBACK | STATUS_MEAS_NAN)
         return U, law.astype(np.int64), status.astype(np.int64)
 
+    def f32_tables(self) -> dict:
+        """The float32 tables exactly as the renderer writes them into C.
+
+        ``plane`` ``[a | b]``, ``feas`` ``[g | h + feas_tol]``, ``law`` ``[K | K c + k]`` per
+        law and output, ``law_center`` ``c``; ``±inf`` output bounds become ``±FLT_MAX``.
+        """
+        fmax = float(np.finfo(np.float32).max)
+
+        def f(a):
+            a = np.asarray(a, float)
+            a = np.where(np.isinf(a), np.sign(a) * fmax, a)
+            if np.any(np.abs(a) > fmax):
+                raise ValueError("a table value overflows float32")
+            return a.astype(np.float32)
+
+        feas = self.feas.copy()
+        feas[:, -1] += self.feas_tol
+        kc = np.einsum("lij,lj->li", self.K, self.law_center) + self.k
+        return dict(theta_min=f(self.theta_min), theta_max=f(self.theta_max), u_min=f(self.u_min),
+                    u_max=f(self.u_max), u_safe=f(self.u_safe), plane=f(self.planes), feas=f(feas),
+                    law=f(np.concatenate([self.K, kc[:, :, None]], axis=2)),
+                    law_center=f(self.law_center))
+
+    def evaluate_batch_f32(self, Theta):
+        """Bit-exact model of ``empc_law_eval_f32`` on the :meth:`f32_tables` (IEEE float32,
+        products and sums rounded one at a time in index order, as C99 computes them with
+        ``FLT_EVAL_METHOD == 0`` and no contraction). Returns ``(U float32, law, status)``."""
+        Theta = np.atleast_2d(np.asarray(Theta, float))
+        if Theta.shape[1] != self.p:
+            raise ValueError(f"Theta must have {self.p} columns, got shape {Theta.shape}")
+        T = self.f32_tables()
+        p, nu = self.p, self.n_u
+        with np.errstate(over="ignore", invalid="ignore"):
+            X = Theta.astype(np.float32)
+        N = X.shape[0]
+        finite = np.all(np.isfinite(X), axis=1)
+        X = np.where(np.isfinite(X), X, np.float32(0))
+        Xc = np.where(X < T["theta_min"], T["theta_min"], np.where(X > T["theta_max"], T["theta_max"], X))
+        status = np.where(np.any(Xc != X, axis=1), STATUS_CLAMPED, 0).astype(np.int64)
+
+        def dot(rows, x):
+            acc = np.zeros(x.shape[0], np.float32)
+            for j in range(p):
+                acc = acc + rows[:, j] * x[:, j]
+            return acc
+
+        node = np.zeros(N, dtype=np.int64)
+        while True:
+            jump = self.node_jump[node]
+            inner = jump > 0
+            if not inner.any():
+                break
+            ni = node[inner]
+            P = T["plane"][self.node_index[ni]]
+            left = dot(P, Xc[inner]) <= P[:, p]
+            node[inner] = ni + jump[inner] + np.where(left, 0, 1)
+        law = self.node_index[node]
+        ok = np.ones(N, dtype=bool)
+        for row in T["feas"]:
+            ok &= dot(np.broadcast_to(row, (N, p + 1)), Xc) <= row[p]
+        status |= np.where(ok, 0, STATUS_FALLBACK)
+        D = Xc - T["law_center"][law]
+        U = np.empty((N, nu), np.float32)
+        for i in range(nu):
+            R = T["law"][law, i]
+            v = dot(R, D) + R[:, p]
+            U[:, i] = np.where(v < T["u_min"][i], T["u_min"][i], np.where(v > T["u_max"][i], T["u_max"][i], v))
+        U[~finite] = T["u_safe"]
+        law = np.where(finite, law, NO_LAW)
+        status = np.where(finite, status, STATUS_FALLBACK | STATUS_MEAS_NAN)
+        return U, law.astype(np.int64), status.astype(np.int64)
+
     def evaluate(self, theta):
         """One parameter: ``(u, law, status)``."""
         U, law, st = self.evaluate_batch(np.asarray(theta, float).reshape(1, -1))
