@@ -23,7 +23,7 @@ from empc.explicit.fixed import quantise_tree
 from empc.explicit.sampling import facet_samples, region_samples
 from empc.mpc import Bound, Input, Interval, MPCSpec, Track, condense, solve_condensed, solve_direct
 from empc.mpqp import solve, verify
-from empc.mpqp.problems import double_integrator, nutrunner
+from empc.mpqp.problems import double_integrator
 from empc.observer.cbuild import CompilerNotFound, STRICT_FLAGS
 
 

@@ -575,17 +575,6 @@ def _cell(Pt, path, Bx, bx):
     return np.vstack([Bx, A]), np.concatenate([bx, b])
 
 
-def _facet_point(Et, et, a, b):
-    """A relative-interior point of the facet ``a t = b`` of ``{E t <= e}``."""
-    from ..mpqp.lp import chebyshev
-    keep = ~(np.all(np.abs(Et - a) <= 1e-12, axis=1) & (np.abs(et - b) <= 1e-12))
-    ctr, r = chebyshev(np.ascontiguousarray(Et[keep]), np.ascontiguousarray(et[keep]),
-                       eq_row=np.asarray(a, float), eq_rhs=float(b), rmax=2.0)
-    if ctr is None or not r > 0:
-        return None, r
-    return ctr, r
-
-
 def _nearest_law(pwa, regions, S, Pt, path, Bx, bx):
     """Law of the region of ``S`` least violated at the Chebyshev centre of the cell."""
     A, b = _cell(Pt, path, Bx, bx)
