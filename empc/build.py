@@ -52,6 +52,8 @@ class PhaseDesign:
         The complete explicit solution of the mpQP.
     solve_seconds : float
         Wall time of the mpQP solve.
+    warnings : tuple of str
+        Numerical doubts the solver reported (then checked by verification).
     """
 
     spec: PhaseSpec
@@ -59,10 +61,18 @@ class PhaseDesign:
     cmpc: CondensedMPC
     solution: MPQPSolution
     solve_seconds: float
+    warnings: tuple[str, ...] = ()
 
 
-def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> PhaseDesign:
-    """Stage 1 for one phase (see the module docstring)."""
+def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False,
+                 verify_samples: int = 4000) -> PhaseDesign:
+    """Stage 1 for one phase (see the module docstring).
+
+    When the solver reports facet pieces it could not resolve numerically, the partition is
+    verified on ``verify_samples`` random parameters against an online QP solver
+    (:func:`empc.mpqp.verify`); any uncovered feasible sample or a relative error above 1e-6
+    fails the build.
+    """
     ctl = cfg.controller
     A, B, C, D, names = phase_model(cfg.model, cfg.plant, cfg.params, phase.model, phase.operator,
                                     f"controller.phases.{phase.name}")
@@ -86,10 +96,17 @@ def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> Phase
         raise BuildError(f"controller.phases.{phase.name}: the mpQP solver stopped at {limit} with "
                          f"{len(sol.regions)} regions; the partition is incomplete. Shorten the horizon, "
                          f"use fewer moves or fewer constrained steps, or raise the budget.")
-    for w in caught:
-        if "gap" in str(w.message) or "could not be resolved" in str(w.message):
-            raise BuildError(f"controller.phases.{phase.name}: {w.message}")
-    return PhaseDesign(phase, model, cmpc, sol, seconds)
+    doubts = [str(w.message) for w in caught if "could not be resolved" in str(w.message) or "gap" in str(w.message)]
+    if doubts:
+        # The solver could not settle some facet pieces numerically: check the partition
+        # against an independent online QP solver before accepting it.
+        from .mpqp import verify
+        rep = verify(cmpc.mpqp, sol, n_samples=verify_samples, seed=0)
+        if rep.n_uncovered > 0 or rep.max_rel_error > 1e-6:
+            raise BuildError(f"controller.phases.{phase.name}: {doubts[0]}; verification found "
+                             f"{rep.n_uncovered} uncovered feasible samples of {rep.n_feasible} and a "
+                             f"relative error of {rep.max_rel_error:.2g}")
+    return PhaseDesign(phase, model, cmpc, sol, seconds, tuple(doubts))
 
 
 def design_phases(cfg: Config, progress: bool = False) -> tuple[PhaseDesign, ...]:
@@ -268,7 +285,7 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
             "mpqp_size": {"p": d.cmpc.sizes[0], "n": d.cmpc.sizes[1], "m": d.cmpc.sizes[2]},
             "regions": t.stats.n_regions, "unique_laws": t.stats.n_laws, "tree_depth": t.stats.depth,
             "tree_nodes": t.stats.n_nodes, "hyperplanes": t.stats.n_planes, "table_bytes": t.stats.bytes_f32,
-            "worst_case_macs": t.stats.macs,
+            "worst_case_macs": t.stats.macs, "solver_warnings": list(d.warnings),
         } for d, t in zip(designs, trees)],
         "switches": [{"name": s.name, "from": s.source, "to": s.target,
                       "guard": [c.text for c in s.conditions]} for s in cfg.controller.switches],

@@ -96,7 +96,7 @@ def _samples(d, rng, n):
     return inside, np.array(bnd)
 
 
-@pytest.mark.parametrize("phase", ["rundown", "tightening"])
+@pytest.mark.parametrize("phase", ["rundown", "tightening", "shutoff", "release"])
 def test_three_way_per_phase(built, c_laws, phase):
     cfg, res = built
     k = [d.spec.name for d in res.designs].index(phase)
@@ -151,7 +151,7 @@ def test_build_description(built):
     cfg, res = built
     doc = json.loads((res.out_dir / "build.json").read_text())
     ph = {p["name"]: p for p in doc["phases"]}
-    assert set(ph) == {"rundown", "tightening"}
+    assert set(ph) == {"rundown", "tightening", "shutoff", "release"}
     t = ph["tightening"]
     assert t["mpqp_size"] == {"p": 9, "n": 3, "m": 29}
     assert t["regions"] == len(res.designs[1].solution.regions) and 50 < t["regions"] < 1000
@@ -160,6 +160,8 @@ def test_build_description(built):
 
 
 def test_compiled_controller_closes_the_loop(built, tmp_path):
+    """Observer + supervisor + four explicit laws, compiled, against the hybrid plant with the
+    1 ms delay and sensor noise (slack operator stiffening at t_snug + 120 ms)."""
     cfg, res = built
     phases, switches, initial = controller_parts(cfg, res.designs, res.trees)
     cdef = controller_cdef(cfg.name, phases, switches, res.observer, cfg.Ts, cfg.sensor.outputs,
@@ -167,15 +169,22 @@ def test_compiled_controller_closes_the_loop(built, tmp_path):
     ctl = build_c_controller(res.out_dir, cdef, cfg.name, len(cfg.sensor.outputs), 1, workdir=tmp_path)
     finals = []
     for seed in range(3):
-        tr = simulate(nr.build_plant(cfg.params, "slack_then_stiff"), ctl, 0.11, cfg.Ts, cfg.sensor, h=cfg.h, seed=seed)
+        tr = simulate(nr.build_plant(cfg.params, "slack_then_stiff"), ctl, 0.35, cfg.Ts, cfg.sensor, h=cfg.h, seed=seed)
         m = nutrunner_metrics(tr, cfg.params)
         finals.append(m["final_torque_Nm"])
-        ph = tr.info["phase"]
-        t_switch = tr.t_samples[int(np.argmax(ph > 0))]
-        assert t_switch - m["snug_s"] < 1.5e-3  # the estimate sees snug within a sample or two
+        ph = tr.info["phase"].astype(int)
+        t_switch = [tr.t_samples[int(np.argmax(ph >= k))] for k in (1, 2, 3)]
+        assert t_switch[0] - m["snug_s"] < 1.5e-3      # the estimate sees snug within a sample or two
+        assert abs(t_switch[1] - m["joint_stop_s"]) < 1e-3  # the stop is detected, braking not cut short
+        assert (ph[1:] >= ph[:-1]).all() and ph[-1] == 3  # rundown → tightening → shutoff → release
         rpm = tr.state("omega")[int(np.searchsorted(tr.t, 0.06))] / cfg.params.v.N * 60 / (2 * np.pi)
         assert rpm == pytest.approx(1000.0, abs=15.0)  # full speed in rundown
-    assert np.mean(finals) == pytest.approx(50.0, abs=0.25) and np.std(finals) < 0.1
+        assert m["joint_stop_s"] < 0.085 and m["peak_abs_psi_rad"] < 0.06
+        assert m["min_torque_Nm"] > m["loosening_bound_Nm"] + 1.0 and not m["loosened"]
+        assert m["tto_s"] < 0.32 and m["operator_energy_J"] < 0.5
+        st = tr.info["status"].astype(int)
+        assert not (st & ((1 << 5) | (1 << 6))).any()  # never clamped, never a fallback
+    assert np.mean(finals) == pytest.approx(50.0, abs=0.1) and np.std(finals) < 0.05
 
 
 def test_failed_build_leaves_nothing(tmp_path, capsys):

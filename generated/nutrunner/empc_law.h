@@ -4,7 +4,7 @@
  *
  * Handwritten, copied verbatim into every generated controller. C99, no malloc, no stdio,
  * no globals. A generated controller holds one `static const` table (float32 or Q31) and
- * calls one of the two functions below once per sample.
+ * calls one of the functions below once per sample.
  *
  * Tree layout (both formats): nodes are numbered breadth-first and the two children of a
  * node are adjacent. node_jump[i] == 0 marks a leaf whose law is node_index[i]; otherwise
@@ -80,6 +80,33 @@ typedef struct {
 } empc_law_q31_t;
 
 /**
+ * @brief Q15-coefficient tables: as empc_law_q31_t with q15_t coefficient arrays (half the
+ * coefficient bytes). Parameters, outputs, offsets and biases stay q31/q63.
+ */
+typedef struct {
+    uint16_t n_param;
+    uint16_t n_out;
+    uint16_t n_nodes;
+    uint16_t n_planes;
+    uint16_t n_laws;
+    uint16_t n_feas;
+    const q31_t *theta_min;
+    const q31_t *theta_max;
+    const q31_t *u_min;
+    const q31_t *u_max;
+    const q31_t *u_safe;
+    const q15_t *plane_coef;      /**< [n_planes][p] */
+    const q63_t *plane_off;       /**< [n_planes] */
+    const q15_t *feas_coef;       /**< [n_feas][p] */
+    const q63_t *feas_off;        /**< [n_feas] */
+    const q15_t *law_coef;        /**< [n_laws][n_u][p] */
+    const q63_t *law_bias;        /**< [n_laws][n_u] */
+    const uint8_t *law_rsh;       /**< [n_laws][n_u] */
+    const uint16_t *node_index;
+    const uint16_t *node_jump;
+} empc_law_q15_t;
+
+/**
  * @brief One sample of the float32 law.
  *
  * @param[in]  law        tables
@@ -116,6 +143,19 @@ empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *thet
  * symmetric saturation), then clip to [u_min, u_max].
  */
 empc_status_t empc_law_eval_q31(const empc_law_q31_t *law, const q31_t *theta,
+                                q31_t *theta_c, q31_t *u, uint16_t *law_index);
+
+/**
+ * @brief One sample of the law with Q15 coefficient tables (q31 parameters and outputs).
+ *
+ * Same arguments and status bits as empc_law_eval_q31.
+ *
+ * Scaling and overflow: q15 x q31 products are below 2^46; with p <= 255 terms and
+ * |bias| + sum_j |C_ij| 2^31 <= 2^62 (table bound) the 64-bit accumulator cannot overflow.
+ * One rounding half away from zero by law_rsh (empc_rshift_round_q63), one symmetric
+ * saturation (empc_sat_q31), then clip to [u_min, u_max].
+ */
+empc_status_t empc_law_eval_q15(const empc_law_q15_t *law, const q31_t *theta,
                                 q31_t *theta_c, q31_t *u, uint16_t *law_index);
 
 #endif /* EMPC_LAW_H */
