@@ -1,6 +1,7 @@
 """Command-line interface: a thin layer over the Python API.
 
 ``empc build [CONFIG] [-o DIR]``
+``empc report [CONFIG] [-o DIR] [--seeds N] [--bench JSON]``
 ``empc simulate [CONFIG] --scenario NAME --json PATH --plot PATH``
 """
 
@@ -110,6 +111,39 @@ def _cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    import json as _json
+
+    from .build import BuildError, build
+    from .campaign import run_campaign
+    from .config import load_config
+    from .report import markdown_tables, write_report
+
+    cfg = load_config(args.config)
+    if cfg.model != "nutrunner":
+        raise ValueError(f"{cfg.source}: the report's scenarios need plant.model = 'nutrunner'")
+    if args.seeds < 1:
+        raise ValueError(f"--seeds: must be ≥ 1, got {args.seeds}")
+    bench = None
+    if args.bench:
+        try:
+            bench = _json.loads(Path(args.bench).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--bench: cannot read {args.bench!r}: {exc}") from None
+    out = Path(args.output) if args.output else Path("report")
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            res = build(cfg, Path(tmp) / cfg.name)
+        except BuildError as exc:
+            print(f"empc: build failed, no report written: {exc}", file=sys.stderr)
+            return 1
+        camp = run_campaign(cfg, res, seeds=args.seeds, robust_seeds=args.robust_seeds, workdir=tmp)
+        write_report(out, camp, res.description, cfg.params.value("N"), bench, f"empc report: {cfg.name}")
+    print(markdown_tables(camp, res.description, bench))
+    print(f"wrote {out / 'report.html'} and {out / 'report.md'} ({camp.seconds:.0f} s of simulation)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="empc", description="Explicit-MPC code generator for embedded C.")
     ap.add_argument("--version", action="version", version=f"empc {__version__}")
@@ -127,6 +161,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="output folder (default: generated/<name>); replaced atomically")
     bp.add_argument("--progress", action="store_true", help="show the mpQP solver's progress bar")
     bp.set_defaults(func=_cmd_build)
+    rp = sub.add_parser("report", help="co-simulate the built C and write an HTML/Markdown report")
+    rp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped nutrunner)")
+    rp.add_argument("-o", "--output", default=None, metavar="DIR", help="report folder (default: report)")
+    rp.add_argument("--seeds", type=int, default=100, help="Monte-Carlo noise seeds (default 100)")
+    rp.add_argument("--robust-seeds", type=int, default=3, help="seeds per robustness case (default 3)")
+    rp.add_argument("--bench", default=None, metavar="JSON", help="empc bench output to include")
+    rp.set_defaults(func=_cmd_report)
     return ap
 
 

@@ -1,0 +1,217 @@
+"""``empc report``: one HTML page and its Markdown twin, with plots.
+
+Sections: the build (partition and tree statistics per phase), the closed loop of the
+compiled C against the two-step baseline (trajectories; Monte-Carlo statistics), the thesis
+comparison, robustness with the plant perturbed, and — when ``empc bench`` JSON is given —
+the per-sample cost and the verdict against the sample period.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .campaign import METRICS, Campaign
+
+__all__ = ["write_report", "markdown_tables"]
+
+_UNITS = {"final_torque_Nm": ("final torque", "Nm", 1.0), "peak_abs_psi_rad": ("peak |ψ|", "rad", 1.0),
+          "joint_stop_s": ("joint stop", "ms", 1e3), "tto_s": ("TTO", "ms", 1e3),
+          "operator_energy_J": ("operator energy", "J", 1.0), "min_torque_Nm": ("min T_t", "Nm", 1.0)}
+
+
+def _fmt(v: float, scale: float = 1.0, digits: int = 4) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v * scale:.{digits}g}"
+
+
+def _trajectory_plot(camp: Campaign, path: Path, N: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(4, 1, sharex=True, figsize=(8.5, 9), constrained_layout=True)
+    for tr, label, style in ((camp.example, "explicit MPC (C, observer, delay, noise)", "-"),
+                             (camp.baseline_example, "two-step baseline (stiff operator)", "--")):
+        t = tr.t * 1e3
+        ax[0].plot(t, tr.output("T_t"), style, lw=1, label=label)
+        ax[1].plot(t, tr.state("omega") / N * 60 / (2 * np.pi), style, lw=1)
+        ax[2].plot(t, tr.state("i"), style, lw=1)
+        ax[3].plot(t, tr.state("psi"), style, lw=1)
+    for a, lab in zip(ax, ("T_t [Nm]", "tool speed [rpm]", "current [A]", "ψ [rad]")):
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+    ax[3].axhline(0.1, color="k", ls=":", lw=0.8)
+    ax[3].axhline(-0.1, color="k", ls=":", lw=0.8)
+    ax[0].legend(fontsize=8)
+    ax[3].set_xlabel("time [ms]")
+    ax[3].set_xlim(0, 400)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _robust_plot(camp: Campaign, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [l for l, _ in camp.robust]
+    vals = [s.mean["final_torque_Nm"] for _, s in camp.robust]
+    fig, ax = plt.subplots(figsize=(8.5, 3.6), constrained_layout=True)
+    ax.barh(labels, vals, color="tab:blue")
+    ax.axvline(50.0, color="k", lw=0.8)
+    ax.set_xlim(min(vals) - 1, max(vals) + 1)
+    ax.set_xlabel("final torque [Nm] (controller nominal, plant perturbed)")
+    ax.invert_yaxis()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _timing_plot(bench: dict, path: Path) -> bool:
+    samples = bench.get("host_step_ns_samples") or bench.get("host_step_ns_all")
+    if not samples:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8.5, 3.2), constrained_layout=True)
+    ax.hist(np.asarray(samples, float), bins=60, color="tab:green")
+    ax.set_xlabel("host time per step [ns]")
+    ax.set_ylabel("samples")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
+def markdown_tables(camp: Campaign, build_desc: dict, bench: dict | None = None) -> str:
+    """The report's tables as Markdown (also used for ``docs/benchmarks.md``)."""
+    lines = ["## Build", "",
+             "| phase | p, n, m | regions | unique laws | tree depth | nodes | hyperplanes | table bytes | worst-case MACs |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for ph in build_desc["phases"]:
+        q = ph["mpqp_size"]
+        lines.append(f"| {ph['name']} | {q['p']}, {q['n']}, {q['m']} | {ph['regions']} | {ph['unique_laws']} | "
+                     f"{ph['tree_depth']} | {ph['tree_nodes']} | {ph['hyperplanes']} | {ph['table_bytes']} | "
+                     f"{ph['worst_case_macs']} |")
+    lines += ["", f"Law tables in all: {build_desc['table_bytes_total']} bytes.", "",
+              f"## Closed loop ({camp.seeds} noise seeds, k_j = 60 Nm/rad, target 50 Nm, operator slack → stiff)", "",
+              "| run | " + " | ".join(f"{_UNITS[k][0]} [{_UNITS[k][1]}]" for k in METRICS) + " |",
+              "|---|" + "---|" * len(METRICS)]
+
+    def row(label, s, with_std=True):
+        cells = []
+        for k in METRICS:
+            sc = _UNITS[k][2]
+            cell = _fmt(s.mean[k], sc, 5 if k == "final_torque_Nm" else 4)
+            if with_std and s.n > 1 and math.isfinite(s.std[k]):
+                cell += f" ± {_fmt(s.std[k], sc, 2)}"
+            cells.append(cell)
+        return f"| {label} | " + " | ".join(cells) + " |"
+
+    lines.append(row(camp.mc.label, camp.mc))
+    lines.append(row(camp.full_state.label, camp.full_state, False))
+    for name, s, pre in camp.baselines:
+        lab = s.label + (f" (preload {pre:.1f} N)" if pre else "")
+        lines.append(row(lab, s, False))
+    stiff = dict((n, s) for n, s, _ in camp.baselines)["two_step_stiff"]
+    pre = dict((n, s) for n, s, _ in camp.baselines)["two_step_pretensed"]
+    m = camp.mc.mean
+    lines += ["", "## Against the thesis (model doc §6.6) and the goals", "",
+              "| figure | thesis | goal | empc (compiled C, delay, noise) | two-step (stiff) |", "|---|---|---|---|---|",
+              f"| final torque mean error | small overshoot | ≤ 0.1 Nm | {m['final_torque_Nm'] - 50:+.3f} Nm | {stiff.mean['final_torque_Nm'] - 50:+.3f} Nm |",
+              f"| final torque spread (std) | ≈ 1 Nm | ≤ 0.05 Nm | {camp.mc.std['final_torque_Nm']:.3f} Nm | — |",
+              f"| peak ψ | lower than two-step | ≤ 0.1 rad | {m['peak_abs_psi_rad']:.4f} rad | {stiff.mean['peak_abs_psi_rad']:.4f} rad |",
+              f"| joint stop after trigger | — | ≤ 85 ms | {m['joint_stop_s'] * 1e3:.1f} ms | {stiff.mean['joint_stop_s'] * 1e3:.1f} ms |",
+              f"| TTO | shorter than two-step | — | {m['tto_s'] * 1e3:.0f} ms | {stiff.mean['tto_s'] * 1e3:.0f} ms |",
+              f"| operator energy ÷ two-step (stiff) | ≈ 1/3 | ≤ 0.1 | {m['operator_energy_J'] / stiff.mean['operator_energy_J']:.3f} | 1 |",
+              f"| operator energy ÷ two-step (pre-tensed) | ≈ 1/3 | — | {m['operator_energy_J'] / pre.mean['operator_energy_J']:.3f} | — |",
+              f"| shutoff | MPC failed, PI used | arm at rest, no loosening | explicit MPC; min T_t {m['min_torque_Nm']:.1f} Nm ≥ bound {-0.75 * m['final_torque_Nm']:.1f} Nm | — |",
+              "", "## Robustness (controller nominal, plant perturbed)", "",
+              "| plant | " + " | ".join(f"{_UNITS[k][0]} [{_UNITS[k][1]}]" for k in METRICS) + " |",
+              "|---|" + "---|" * len(METRICS)]
+    for label, s in camp.robust:
+        lines.append(row(f"{label} ({s.n} seeds)", s))
+    if bench:
+        lines += ["", "## Per-sample cost (`empc bench`)", "", "| figure | value |", "|---|---|"]
+        for k in ("host_step_ns_median", "host_step_ns_max", "m4_instructions_max", "m4_cycles_est_max",
+                  "budget_fraction", "flash_bytes", "ram_bytes", "stack_bytes", "daqp_m4_instructions_max",
+                  "clock_mhz"):
+            if k in bench:
+                lines.append(f"| `{k}` | {bench[k]} |")
+        if "budget_fraction" in bench:
+            bf = float(bench["budget_fraction"])
+            verdict = "inside" if bf <= 1.0 else "OVER"
+            lines += ["", f"Verdict: the worst-case step takes {bf * 100:.1f} % of the sample period — {verdict} the budget."]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out_dir, camp: Campaign, build_desc: dict, N: float, bench: dict | None = None,
+                 title: str = "empc report") -> Path:
+    """Write ``report.html``, ``report.md`` and the PNGs into ``out_dir`` (atomically)."""
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        _trajectory_plot(camp, tmp / "trajectories.png", N)
+        _robust_plot(camp, tmp / "robustness.png")
+        has_timing = bool(bench) and _timing_plot(bench, tmp / "timing.png")
+        md = f"# {title}\n\n![trajectories](trajectories.png)\n\n" + markdown_tables(camp, build_desc, bench)
+        md += "\n![robustness](robustness.png)\n" + ("\n![timing](timing.png)\n" if has_timing else "")
+        (tmp / "report.md").write_text(md, encoding="utf-8")
+        (tmp / "report.html").write_text(_html(md, title), encoding="utf-8")
+        (tmp / "campaign.json").write_text(json.dumps({
+            "monte_carlo": camp.mc.__dict__, "full_state": camp.full_state.__dict__,
+            "baselines": [{"scenario": n, **s.__dict__, "preload_N": p} for n, s, p in camp.baselines],
+            "robustness": [s.__dict__ for _, s in camp.robust], "seconds": camp.seconds,
+        }, indent=2, default=float) + "\n")
+        if out.exists():
+            shutil.rmtree(out)
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _html(md: str, title: str) -> str:
+    """A small Markdown → HTML conversion for the report's own subset (headings, tables, images)."""
+    body, in_table = [], False
+    for line in md.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if all(set(c) <= set("-:") for c in cells):
+                continue
+            tag = "th" if not in_table else "td"
+            if not in_table:
+                body.append("<table>")
+                in_table = True
+            body.append("<tr>" + "".join(f"<{tag}>{html.escape(c).replace('`', '')}</{tag}>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            body.append("</table>")
+            in_table = False
+        if line.startswith("!["):
+            src = line[line.index("(") + 1:line.rindex(")")]
+            body.append(f'<p><img src="{html.escape(src)}" alt="{html.escape(src)}"></p>')
+        elif line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
+        elif line.strip():
+            body.append(f"<p>{html.escape(line).replace('`', '')}</p>")
+    if in_table:
+        body.append("</table>")
+    style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;padding:0 1em}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;"
+             "font-size:90%}th{background:#eee}img{max-width:100%}")
+    return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
+            f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")

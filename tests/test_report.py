@@ -1,0 +1,40 @@
+"""`empc report`: the campaign runs the compiled C and writes HTML, Markdown, plots and JSON."""
+
+import json
+
+import pytest
+
+from empc.cli import main
+
+
+def test_report_writes_html_markdown_and_plots(tmp_path, capsys):
+    out = tmp_path / "rep"
+    bench = tmp_path / "bench.json"
+    bench.write_text(json.dumps({"budget_fraction": 0.05, "m4_instructions_max": 1234, "clock_mhz": 168,
+                                 "host_step_ns_samples": [100, 120, 130, 150]}))
+    assert main(["report", "-o", str(out), "--seeds", "2", "--robust-seeds", "1", "--bench", str(bench)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["campaign.json", "report.html", "report.md", "robustness.png", "timing.png", "trajectories.png"]
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    assert "## Against the thesis" in md and "<table>" in html and "trajectories.png" in html
+    assert "inside the budget" in md and "5.0 %" in md
+    doc = json.loads((out / "campaign.json").read_text())
+    mc = doc["monte_carlo"]
+    assert mc["n"] == 2
+    assert mc["mean"]["final_torque_Nm"] == pytest.approx(50.0, abs=0.1)
+    assert mc["mean"]["joint_stop_s"] < 0.085 and mc["mean"]["peak_abs_psi_rad"] < 0.1
+    stiff = [b for b in doc["baselines"] if b["scenario"] == "two_step_stiff"][0]
+    assert mc["mean"]["operator_energy_J"] < 0.1 * stiff["mean"]["operator_energy_J"]
+    kj = {r["label"]: r["mean"]["final_torque_Nm"] for r in doc["robustness"]}
+    assert kj["k_j −10 % (54 Nm/rad)"] < 49.5 and kj["k_j +10 % (66 Nm/rad)"] > 50.5  # the known sensitivity
+    for p in ("trajectories.png", "robustness.png", "timing.png"):
+        assert (out / p).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_report_rejects_bad_arguments(tmp_path, capsys):
+    assert main(["report", "-o", str(tmp_path / "r"), "--seeds", "0"]) == 2
+    assert "--seeds: must be ≥ 1, got 0" in capsys.readouterr().err
+    assert main(["report", "-o", str(tmp_path / "r"), "--bench", str(tmp_path / "nope.json")]) == 2
+    assert "--bench: cannot read" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
