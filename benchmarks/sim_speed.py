@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 import platform
-import re
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -80,12 +80,9 @@ def main() -> None:
     text = markdown(res)
     print(text)
     if args.write:
-        path = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
-        doc = path.read_text() if path.exists() else "# Benchmarks\n\nEvery figure here is written by the command named in its section.\n\n"
-        pattern = re.compile(re.escape(SECTION) + r".*?(?=\n## |\Z)", re.S)
-        doc = pattern.sub(text.rstrip() + "\n", doc) if SECTION in doc else doc.rstrip() + "\n\n" + text
-        path.write_text(doc)
-        print(f"updated {path}")
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _docs import write_section
+        print(f"updated {write_section(SECTION, text)}")
 
 
 if __name__ == "__main__":

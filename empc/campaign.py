@@ -27,7 +27,7 @@ __all__ = ["RunSummary", "Campaign", "compile_controller", "run_mpc", "monte_car
 
 #: The metrics compared in the campaign tables.
 METRICS = ("final_torque_Nm", "peak_abs_psi_rad", "joint_stop_s", "tto_s", "operator_energy_J",
-           "min_torque_Nm")
+           "min_torque_Nm", "loosened")
 
 
 @dataclass(frozen=True)

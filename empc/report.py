@@ -24,7 +24,8 @@ __all__ = ["write_report", "markdown_tables"]
 
 _UNITS = {"final_torque_Nm": ("final torque", "Nm", 1.0), "peak_abs_psi_rad": ("peak |ψ|", "rad", 1.0),
           "joint_stop_s": ("joint stop", "ms", 1e3), "tto_s": ("TTO", "ms", 1e3),
-          "operator_energy_J": ("operator energy", "J", 1.0), "min_torque_Nm": ("min T_t", "Nm", 1.0)}
+          "operator_energy_J": ("operator energy", "J", 1.0), "min_torque_Nm": ("min T_t", "Nm", 1.0),
+          "loosened": ("loosened (fraction of runs)", "-", 1.0)}
 
 
 def _fmt(v: float, scale: float = 1.0, digits: int = 4) -> str:
