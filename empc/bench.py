@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["BenchError", "Tools", "find_tools", "CYCLE_MODEL", "M4_FLAGS", "Recording",
-           "record_scenarios", "deepest_thetas", "count_instructions", "Disassembly",
+           "record_scenarios", "leaf_paths", "deepest_thetas", "measure_target", "classify", "count_instructions", "Disassembly",
            "static_stack", "fetch_daqp", "run_bench", "add_parser", "format_table"]
 
 M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
@@ -206,32 +206,77 @@ def record_scenarios(cfg, res, ctl, quick: bool = False) -> list[Recording]:
     return out
 
 
-def deepest_thetas(tree, recorded: np.ndarray, n_random: int, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Parameters that reach the deepest leaves of ``tree``.
-
-    Samples ``n_random`` points uniformly in the parameter box, adds the recorded θ, and
-    keeps the ``k`` deepest (``tree.depth_of``), preferring distinct leaves. Returns
-    ``(theta (k, p) float32, depth (k,))``.
-    """
-    rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(tree.theta_min, float), np.asarray(tree.theta_max, float)
-    cand = lo + (hi - lo) * rng.random((n_random, lo.size))
-    if recorded.size:
-        cand = np.vstack([cand, np.clip(recorded.astype(float), lo, hi)])
-    cand = cand.astype(np.float32).astype(float)  # what the C sees
-    depth = tree.depth_of(cand)
-    leaf = tree.walk(cand)
-    order = np.argsort(-depth, kind="stable")
-    chosen, seen = [], set()
-    for i in order:
-        if leaf[i] in seen:
+def leaf_paths(tree) -> list[tuple[int, list[tuple[int, bool]]]]:
+    """Every leaf of ``tree`` as ``(node, [(plane, went_left), ...])`` from the root."""
+    out, stack = [], [(0, [])]
+    while stack:
+        node, path = stack.pop()
+        jump = int(tree.node_jump[node])
+        if jump == 0:
+            out.append((node, path))
             continue
-        seen.add(leaf[i])
-        chosen.append(i)
-        if len(chosen) == k:
+        h = int(tree.node_index[node])
+        stack.append((node + jump, path + [(h, True)]))
+        stack.append((node + jump + 1, path + [(h, False)]))
+    return out
+
+
+def deepest_thetas(tree, k: int, recorded: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Parameters that reach the ``k`` deepest leaves of ``tree`` (as float32, as the C sees them).
+
+    For each leaf, deepest first, an LP finds the Chebyshev centre of its cell — the box
+    intersected with the half-spaces along its path (left: :math:`a^\top\theta \le b`,
+    right: :math:`a^\top\theta > b`); leaves whose cell is empty or thinner than float32
+    resolution are skipped, and every kept point is checked with ``tree.depth_of``. Rows
+    of ``recorded`` are added as candidates too. Returns ``(theta (k, p), depth (k,))``.
+    """
+    from scipy.optimize import linprog
+
+    lo, hi = np.asarray(tree.theta_min, float), np.asarray(tree.theta_max, float)
+    p = lo.size
+    span = np.maximum(hi - lo, 1e-12)
+    leaves = sorted(leaf_paths(tree), key=lambda lp: -len(lp[1]))
+    thetas, depths = [], []
+    for node, path in leaves:
+        if len(thetas) >= k:
             break
-    chosen = np.array(chosen[:k], dtype=int)
-    return cand[chosen].astype(np.float32), depth[chosen]
+        if not path:
+            thetas.append(((lo + hi) / 2).astype(np.float32))
+            depths.append(0)
+            continue
+        # scaled coordinates s = (θ - lo) / span in [0, 1]; variables [s, r], maximise r
+        A, b = [], []
+        for h, left in path:
+            a, c = tree.planes[h, :-1] * span, tree.planes[h, -1] - tree.planes[h, :-1] @ lo
+            sgn = 1.0 if left else -1.0
+            A.append(np.append(sgn * a, np.linalg.norm(a)))
+            b.append(sgn * c)
+        for j in range(p):
+            e = np.zeros(p + 1)
+            e[j], e[p] = 1.0, 1.0
+            A.append(e.copy())
+            b.append(1.0)
+            e[j] = -1.0
+            A.append(e)
+            b.append(0.0)
+        res = linprog(np.append(np.zeros(p), -1.0), A_ub=np.array(A), b_ub=np.array(b),
+                      bounds=[(None, None)] * p + [(0, 1)], method="highs")
+        if res.status != 0 or res.x[-1] < 1e-6:
+            continue
+        th = (lo + span * res.x[:p]).astype(np.float32)
+        d = int(tree.depth_of(th.astype(float))[0])
+        if d == len(path):
+            thetas.append(th)
+            depths.append(d)
+    if recorded is not None and recorded.size:
+        rec = np.clip(recorded.astype(float), lo, hi).astype(np.float32)
+        dr = tree.depth_of(rec.astype(float))
+        i = int(np.argmax(dr))
+        thetas.append(rec[i])
+        depths.append(int(dr[i]))
+    if not thetas:
+        raise BenchError("worst-case path: no leaf of the tree has a non-empty cell")
+    return np.array(thetas, np.float32), np.array(depths, int)
 
 
 # ----------------------------------------------------------------------------- C tables
@@ -356,6 +401,8 @@ _BR = {"b", "bl", "bx", "blx", "cbz", "cbnz"}
 _VFP = {"vadd", "vsub", "vmul", "vnmul", "vabs", "vneg", "vcvt", "vcvtr", "vcvtb", "vcvtt", "vcmp", "vcmpe",
         "vmov", "vmrs", "vmsr", "vsel", "vmaxnm", "vminnm"}
 _VMAC = {"vmla", "vmls", "vnmla", "vnmls", "vfma", "vfms", "vfnma", "vfnms"}
+_V_ALL = _VFP | _VMAC | {"vdiv", "vsqrt", "vldr", "vstr", "vldm", "vldmia", "vldmdb", "vstm", "vstmia",
+                         "vstmdb", "vpush", "vpop"}
 
 KIND_CODES = {k: i for i, k in enumerate(("alu", "mul", "div", "ls", "ls_literal", "lsd", "lsm", "branch",
                                           "table_branch", "it", "vfp", "vmov2", "vmac", "vdiv", "vls", "vlsm",
@@ -401,27 +448,25 @@ def classify(mnem: str, ops: str) -> tuple[str, int, int, bool]:
     if mn.startswith(".") or mn in ("", "udf"):
         return "data", 0, 0, False
     if mn.startswith("v"):
-        b = mn.split(".")[0]
-        b = b if b in _VFP | _VMAC | {"vdiv", "vsqrt", "vldr", "vstr", "vldm", "vldmia", "vldmdb", "vstm",
-                                      "vstmia", "vstmdb", "vpush", "vpop"} else (_base(b, _VFP | _VMAC) or b)
+        b = _base(mn.split(".")[0], _V_ALL) or mn.split(".")[0]
         if b in _VMAC:
             return "vmac", 0, 0, False
         if b in ("vdiv", "vsqrt"):
             return "vdiv", 0, 0, False
         if b in ("vldr", "vstr"):
             return "vls", 0, 0, False
-        if b.startswith(("vldm", "vstm", "vpush", "vpop")):
+        if b in ("vldm", "vldmia", "vldmdb", "vstm", "vstmia", "vstmdb", "vpush", "vpop"):
             n = _reglist_count(ops)
             return "vlsm", n, n, False
-        if b == "vmov" and len([o for o in ops.split(",") if re.match(r"\s*r\d|\s*(ip|lr|sp|fp|sl)", o)]) >= 2:
+        if b == "vmov" and len([o for o in ops.split(",") if re.match(r"\s*(r\d|ip|lr|sp|fp|sl)", o)]) >= 2:
             return "vmov2", 0, 0, False
         return ("vfp" if b in _VFP else "other"), 0, 0, False
     if mn.startswith("it") and set(mn[2:]) <= {"t", "e"} and len(mn) <= 5:
         return "it", 0, 0, False
     if mn.split(".")[0] in ("tbb", "tbh"):
         return "table_branch", 0, 0, True
-    b = _base(mn, _BR)
-    if b is not None and (mn.split(".")[0] in _BR or b in ("b", "bx")):
+    m0 = mn.split(".")[0]
+    if m0 in _BR or (m0[-2:] in _CONDS and m0[:-2] in ("b", "bl", "bx", "blx")):
         return "branch", 0, 0, True
     b = _base(mn, _LSM)
     if b is not None:
@@ -510,13 +555,12 @@ class Disassembly:
                     prologue[name] += int(ops.split("#")[1], 0)
             tgt = re.search(r"<([^>+]+)>", m.group(4) or "")
             base = mnem.split(".")[0]
-            if k == "branch" and tgt and base in ("bl", "b", "blx") or (k == "branch" and tgt and _base(base, {"b"})):
-                if tgt.group(1) != name:
-                    calls[name].add(tgt.group(1))
-            if k == "branch" and base in ("blx",) and not tgt:
+            if k == "branch" and tgt and tgt.group(1) != name:
+                calls[name].add(tgt.group(1))       # a call, or a tail call (b.w)
+            if k == "branch" and not tgt and base.startswith("blx"):
                 indirect.add(name)
-            if k == "branch" and base == "bx" and "lr" not in ops:
-                indirect.add(name)
+            if k == "branch" and not tgt and base.startswith("bx") and "lr" not in ops:
+                indirect.add(name)                  # indirect tail call
         order = np.argsort(np.array(addr, dtype=np.int64), kind="stable")
         arr = lambda v, dt: np.asarray(v, dtype=dt)[order]  # noqa: E731
         return cls(arr(addr, np.int64), arr(size, np.int64), arr(func, np.int64), arr(kind, np.int64),
@@ -673,6 +717,25 @@ def split_segments(dis: Disassembly, pcs: np.ndarray, mark_addr: int, category_o
         by[cname] = (seg_sum(m.astype(np.int64)), seg_sum(np.where(m, lo, 0)), seg_sum(np.where(m, hi, 0)))
     return Segments(seg_sum(counted.astype(np.int64)), seg_sum(np.where(counted, lo, 0)),
                     seg_sum(np.where(counted, hi, 0)), by)
+
+
+def measure_target(tools: Tools, elf: Path, groups: dict, log=None):
+    """Run ``elf`` under qemu and count every call between ``bench_mark()`` calls.
+
+    ``groups`` maps a category name to the object files whose functions belong to it; the
+    first group is the harness (never counted), functions in no group are ``"library"``.
+    Returns ``(Segments, console, Disassembly, instructions logged)``.
+    """
+    dis = Disassembly.of(elf, tools, log)
+    syms = [set().union(set(), *(_symbols_of(o, tools) for o in objs)) for objs in groups.values()]
+    cats = (*groups, "library")
+    cat_of_func = np.array([next((i for i, sy in enumerate(syms) if f in sy), len(syms)) for f in dis.funcs],
+                           np.int64)
+    marks = [a for a, f in dis.func_start.items() if f == "bench_mark"]
+    if len(marks) != 1:
+        raise BenchError(f"{elf.name}: expected one bench_mark function, found {len(marks)}")
+    pcs, console = count_instructions(tools, elf, log=log)
+    return split_segments(dis, pcs, marks[0], cat_of_func, cats), console, dis, int(pcs.size)
 
 
 # ----------------------------------------------------------------------------- building
@@ -896,7 +959,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     for ph_i, (d, tree) in enumerate(zip(res.designs, res.trees)):
         p = len(d.cmpc.theta_names)
         rec_th = np.vstack([r.theta[r.phase == ph_i, :p] for r in recs])
-        th, depth = deepest_thetas(tree, rec_th, 4000 if quick else 40000, 4 if quick else 16, seed=ph_i)
+        th, depth = deepest_thetas(tree, 4 if quick else 16, rec_th)
         law_sets.append((f"{name}_{d.spec.name}_law_step_f32", th, tree.n_u, ph_i))
         law_meta.append({"phase": d.spec.name, "tree_depth": int(tree.stats.depth),
                          "depths_driven": [int(x) for x in depth]})
@@ -935,21 +998,15 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     elf = tdir / f"bench_{name}.elf"
     _link_arm(tools, [*h_objs, *ctl_objs], elf, tdir / "an386.ld", cmds)
     size_ctl = _size(tools, ctl_objs, cmds)
-    dis = Disassembly.of(elf, tools, cmds)
-
-    harness_syms = set().union(*(_symbols_of(o, tools) for o in h_objs))
-    law_syms = set().union(*(_symbols_of(o, tools) for o in ctl_objs if o.stem.endswith("_law")))
-    ctl_syms = set().union(*(_symbols_of(o, tools) for o in ctl_objs))
-    categories = ("harness", "law", "observer_supervisor", "library")
-    cat_of_func = np.array([0 if f in harness_syms else 1 if f in law_syms else 2 if f in ctl_syms else 3
-                            for f in dis.funcs], np.int64)
-    mark = next(a for a, f in dis.func_start.items() if f == "bench_mark")
-
+    law_objs = [o for o in ctl_objs if o.stem.endswith("_law")]
     progress("counting Cortex-M4 instructions under qemu ...")
     t0 = time.perf_counter()
-    pcs, console = count_instructions(tools, elf, log=cmds)
+    seg, console, dis, n_logged = measure_target(
+        tools, elf, {"harness": h_objs, "law": law_objs,
+                     "observer_supervisor": [o for o in ctl_objs if o not in law_objs]}, cmds)
     qemu_s = time.perf_counter() - t0
-    seg = split_segments(dis, pcs, mark, cat_of_func, categories)
+    harness_syms = set().union(*(_symbols_of(o, tools) for o in h_objs))
+    ctl_syms = set().union(*(_symbols_of(o, tools) for o in ctl_objs))
     stack_words, out_words = parse_console(console)
     n_samples = sum(r.y.shape[0] for r in recs)
     n_law = sum(th.shape[0] for _, th, _, _ in law_sets)
@@ -971,6 +1028,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         clo, chi = seg.cycles_lo[k0: k0 + th.shape[0]], seg.cycles_hi[k0: k0 + th.shape[0]]
         k0 += th.shape[0]
         meta.update({"function": fn, "n_theta": int(th.shape[0]),
+                     "deepest_leaf_reached": bool(max(meta["depths_driven"]) == meta["tree_depth"]),
                      "instructions_max": int(cnt.max()), "instructions_min": int(cnt.min()),
                      "cycles_est_max": int(chi.max()), "cycles_est_low_of_max": int(clo[np.argmax(chi)]),
                      "law_index_matches_python": bool(np.array_equal(w[:, n_out + 1].astype(int), law_py)),
@@ -1029,13 +1087,9 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
                            [*STRICT_FLAGS, *TARGET_OPT], cmds)
     delf = ddir / "bench_daqp.elf"
     _link_arm(tools, [*dh_objs, *daqp_objs], delf, ddir / "an386.ld", cmds)
-    ddis = Disassembly.of(delf, tools, cmds)
+    dseg, dconsole, ddis, n_dlogged = measure_target(tools, delf, {"harness": dh_objs, "daqp": daqp_objs}, cmds)
     dh_syms = set().union(*(_symbols_of(o, tools) for o in dh_objs))
     d_syms = set().union(*(_symbols_of(o, tools) for o in daqp_objs))
-    dcat = np.array([0 if f in dh_syms else 1 if f in d_syms else 2 for f in ddis.funcs], np.int64)
-    dmark = next(a for a, f in ddis.func_start.items() if f == "bench_mark")
-    dpcs, dconsole = count_instructions(tools, delf, log=cmds)
-    dseg = split_segments(ddis, dpcs, dmark, dcat, ("harness", "daqp", "library"))
     dstack, dwords = parse_console(dconsole)
     nq = dq.cmpc.mpqp.H.shape[0]
     dwords = dwords.reshape(theta_qp.shape[0], nq + 2)
@@ -1122,7 +1176,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "daqp_instructions_ratio": daqp_step_i / worst_i,
         "goal_daqp_ratio_ge_20": bool(daqp_worst_i / law_worst_i >= 20.0),
         "per_scenario": per_scenario,
-        "qemu_instructions_logged": int(pcs.size + dpcs.size), "qemu_seconds": qemu_s,
+        "qemu_instructions_logged": n_logged + n_dlogged, "qemu_seconds": qemu_s,
         "commands": cmds, "seconds": time.perf_counter() - t_start,
     }
     return doc
