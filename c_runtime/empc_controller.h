@@ -31,6 +31,24 @@
 /** A phase's law: theta -> saturated u. */
 typedef empc_status_t (*empc_ctl_law_fn)(const float32_t *theta, float32_t *u, uint16_t *law_index);
 
+/** A generated Q31 law (parameter and output in their Q formats). */
+typedef empc_status_t (*empc_ctl_law_q31_fn)(const q31_t *theta, q31_t *u, uint16_t *law_index);
+
+/**
+ * @brief Evaluate a Q31 law on a float32 parameter.
+ *
+ * theta_j is converted to q31 as round(theta_j * theta_scale[j]) (theta_scale = 2^(31-E_j)),
+ * saturated to +-(2^31-1) (a parameter that far out is clamped by the law anyway); the output
+ * is u_i = U_i * u_unscale[i] (2^(F_i-31)). A NaN or +-Inf parameter gives u = 0 and
+ * EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN (the caller substitutes its safe output).
+ * Scaling and overflow: the product is formed in double and saturated before the conversion to
+ * an integer, so the conversion is always defined; rounding is half away from zero as in
+ * empc_fixed.h.
+ */
+empc_status_t empc_ctl_law_q31(empc_ctl_law_q31_fn law, uint8_t p, uint8_t nu, const float32_t *theta_scale,
+                               const float32_t *u_unscale, const float32_t *theta, float32_t *u,
+                               uint16_t *law_index);
+
 /** Observer entry points (float32 estimates), bound to the generated observer. */
 typedef struct {
     empc_status_t (*init)(void *obs, uint8_t mode);

@@ -230,6 +230,8 @@ class BuildResult:
         The content of ``build.json``.
     seconds : float
         Wall time of the build.
+    fixed : tuple of FixedLaw or None
+        The Q31 tables per phase (``law_format = "q31"``).
     """
 
     out_dir: object
@@ -239,15 +241,17 @@ class BuildResult:
     files: dict
     description: dict
     seconds: float
+    fixed: tuple | None = None
 
 
-def controller_parts(cfg: Config, designs, trees):
+def controller_parts(cfg: Config, designs, trees, fixed=None):
     """The renderer's view of the phases and switches (see :mod:`empc.codegen.controller`)."""
     from .codegen.controller import ControllerPhase, ControllerSwitch
 
     names = [d.spec.name for d in designs]
-    phases = [ControllerPhase(d.spec.name, len(d.spec.state_names), d.spec.references, t)
-              for d, t in zip(designs, trees)]
+    fixed = fixed or (None,) * len(designs)
+    phases = [ControllerPhase(d.spec.name, len(d.spec.state_names), d.spec.references, t, f)
+              for d, t, f in zip(designs, trees, fixed)]
     switches = [ControllerSwitch(s.name, names.index(s.source), names.index(s.target), s.conditions)
                 for s in cfg.controller.switches]
     return phases, switches, names.index(cfg.controller.initial)
@@ -264,12 +268,17 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
     t0 = time.perf_counter()
     designs = design_phases(cfg, progress)
     trees = tuple(explicit_law(d, cfg.controller.max_table_bytes) for d in designs)
-    total = sum(t.stats.bytes_f32 for t in trees)
+    q31 = cfg.controller.law_format == "q31"
+    fixed = None
+    if q31:
+        from .explicit import quantise_tree
+        fixed = tuple(quantise_tree(t) for t in trees)
+    total = sum(t.stats.bytes_q31 if q31 else t.stats.bytes_f32 for t in trees)
     if total > cfg.controller.max_table_bytes:
         raise BuildError(f"controller.max_table_bytes = {cfg.controller.max_table_bytes}: the laws need "
                          f"{total} bytes of tables")
     observer = design_controller_observer(cfg, designs)
-    phases, switches, initial = controller_parts(cfg, designs, trees)
+    phases, switches, initial = controller_parts(cfg, designs, trees, fixed)
     try:
         files = render_controller(cfg.name, phases, switches, observer, cfg.Ts, cfg.sensor.outputs,
                                   cfg.plant.input_names, initial)
@@ -284,9 +293,12 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
             "theta": list(d.cmpc.theta_names), "references": list(d.spec.references),
             "mpqp_size": {"p": d.cmpc.sizes[0], "n": d.cmpc.sizes[1], "m": d.cmpc.sizes[2]},
             "regions": t.stats.n_regions, "unique_laws": t.stats.n_laws, "tree_depth": t.stats.depth,
-            "tree_nodes": t.stats.n_nodes, "hyperplanes": t.stats.n_planes, "table_bytes": t.stats.bytes_f32,
+            "tree_nodes": t.stats.n_nodes, "hyperplanes": t.stats.n_planes,
+            "table_bytes": t.stats.bytes_q31 if q31 else t.stats.bytes_f32,
+            "law_format": cfg.controller.law_format,
+            **({"q31_error_bound": [float(b) for b in f.bound]} if f is not None else {}),
             "worst_case_macs": t.stats.macs, "solver_warnings": list(d.warnings),
-        } for d, t in zip(designs, trees)],
+        } for d, t, f in zip(designs, trees, fixed or (None,) * len(trees))],
         "switches": [{"name": s.name, "from": s.source, "to": s.target,
                       "guard": [c.text for c in s.conditions]} for s in cfg.controller.switches],
         "table_bytes_total": total,
@@ -299,4 +311,4 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
         from .codegen.render import write_directory
         out = write_directory(out_dir, files)
     seconds = time.perf_counter() - t0
-    return BuildResult(out, designs, trees, observer, files, desc, seconds)
+    return BuildResult(out, designs, trees, observer, files, desc, seconds, fixed)

@@ -62,7 +62,7 @@ def compile_controller(cfg: Config, res: BuildResult, workdir=None):
 
     if res.out_dir is None:
         raise ValueError("res: the build was not written to a folder")
-    phases, switches, initial = controller_parts(cfg, res.designs, res.trees)
+    phases, switches, initial = controller_parts(cfg, res.designs, res.trees, res.fixed)
     cdef = controller_cdef(cfg.name, phases, switches, res.observer, cfg.Ts, cfg.sensor.outputs,
                            cfg.plant.input_names, initial)
     return build_c_controller(res.out_dir, cdef, cfg.name, len(cfg.sensor.outputs),

@@ -87,6 +87,9 @@ class ControllerSpec:
         Budget on all generated tables (flash).
     time_limit : float
         Time limit per phase for the mpQP solver [s].
+    law_format : {"f32", "q31"}
+        Number format of the generated law tables (float32, or Q31 with per-row shifts and a
+        stated error bound).
     """
 
     phases: tuple[PhaseSpec, ...]
@@ -95,6 +98,7 @@ class ControllerSpec:
     max_regions: int
     max_table_bytes: int
     time_limit: float
+    law_format: str = "f32"
 
     def phase(self, name: str) -> PhaseSpec:
         for p in self.phases:
@@ -171,7 +175,7 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
 
     c = table(raw, "controller")
     keys(c, "controller", required=("phases", "initial_phase"),
-         optional=("switches", "max_regions", "max_table_bytes", "time_limit"))
+         optional=("switches", "max_regions", "max_table_bytes", "time_limit", "law_format"))
     phases_raw = table(c["phases"], "controller.phases")
     if not phases_raw:
         raise fail("controller.phases: at least one phase is required")
@@ -298,7 +302,11 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
     time_limit = num(c.get("time_limit", 600.0), "controller.time_limit")
     if time_limit <= 0:
         raise fail(f"controller.time_limit: must be > 0, got {time_limit!r}")
-    return ControllerSpec(tuple(phases), tuple(switches), initial, max_regions, max_bytes, time_limit)
+    law_format = c.get("law_format", "f32")
+    if law_format not in ("f32", "q31"):
+        raise fail(f"controller.law_format: must be 'f32' or 'q31', got {law_format!r}")
+    return ControllerSpec(tuple(phases), tuple(switches), initial, max_regions, max_bytes, time_limit,
+                          law_format)
 
 
 def _mpc(t: Mapping, w: str, snames, plant, num, integer, interval, keys, table, fail, pname) -> MPCSpec:

@@ -198,3 +198,26 @@ def test_failed_build_leaves_nothing(tmp_path, capsys):
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["small.toml"]
     with pytest.raises(BuildError, match="controller.max_regions = 20"):
         build(parse_config(text), None)
+
+
+def test_q31_law_tables_option(built, tmp_path):
+    """law_format = "q31": Q31 tables with a stated bound; the compiled controller behaves like
+    the float32 one in closed loop."""
+    cfg, res = built
+    text = (ROOT / "examples" / "nutrunner.toml").read_text().replace(
+        "max_regions = 20000", 'law_format = "q31"\nmax_regions = 20000', 1)
+    cfg_q = parse_config(text)
+    res_q = build(cfg_q, tmp_path / "q31")
+    desc = json.loads((tmp_path / "q31" / "build.json").read_text())
+    for ph in desc["phases"]:
+        assert ph["law_format"] == "q31" and 0 < ph["q31_error_bound"][0] < 0.01  # A, of ±80 A
+    src = (tmp_path / "q31" / "nutrunner.c").read_text()
+    assert "nutrunner_tightening_law_step_q31" in src and "_law_step_f32" not in src
+    from empc.campaign import compile_controller, run_mpc
+    c_q = compile_controller(cfg_q, res_q, tmp_path)
+    c_f = compile_controller(cfg, res, tmp_path)
+    for seed in (0, 1):
+        _, mq = run_mpc(cfg_q, c_q, seed=seed, t_final=0.3)
+        _, mf = run_mpc(cfg, c_f, seed=seed, t_final=0.3)
+        assert mq["final_torque_Nm"] == pytest.approx(mf["final_torque_Nm"], abs=0.05)
+        assert mq["joint_stop_s"] == pytest.approx(mf["joint_stop_s"], abs=1e-3)

@@ -46,6 +46,7 @@ class ControllerPhase:
     nx: int
     references: tuple[float, ...]
     tree: LawTree
+    fixed: object = None  # empc.explicit.FixedLaw: render and use the Q31 tables
 
 
 @dataclass(frozen=True)
@@ -92,9 +93,13 @@ def _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cd
     ph = []
     for p in phases:
         st = p.tree.stats
-        ph.append(dict(name=p.name, law_name=f"{name}_{p.name}", nx=p.nx,
-                       refs=[c_float32(r) for r in p.references], n_regions=st.n_regions,
-                       n_laws=st.n_laws, depth=st.depth))
+        d = dict(name=p.name, law_name=f"{name}_{p.name}", nx=p.nx,
+                 refs=[c_float32(r) for r in p.references], n_regions=st.n_regions,
+                 n_laws=st.n_laws, depth=st.depth, q31=p.fixed is not None, p=st.p)
+        if p.fixed is not None:
+            d["theta_scale"] = [c_float32(2.0 ** (31 - int(e))) for e in p.fixed.theta_exp]
+            d["u_unscale"] = [c_float32(2.0 ** (int(e) - 31)) for e in p.fixed.u_exp]
+        ph.append(d)
     u_safe = phases[initial].tree.u_safe if hasattr(phases[initial].tree, "u_safe") else np.zeros(nu)
     inputs = dict(name=name, switches=sw, conditions=conds, weights=weights, phases=ph,
                   obs=observer.name, Ts=Ts, y=list(y_names), u=list(u_names), initial=initial)
@@ -117,7 +122,11 @@ def render_controller(name: str, phases: Sequence[ControllerPhase], switches: Se
     files: dict[str, str] = {}
     for p in phases:
         c_ident(p.name, "phase name")
-        files.update(render_law(p.tree, f"{name}_{p.name}", with_runtime=False))
+        if p.fixed is not None:
+            files.update(render_law(p.tree, f"{name}_{p.name}", formats=("q31",), fixed=p.fixed,
+                                    with_runtime=False))
+        else:
+            files.update(render_law(p.tree, f"{name}_{p.name}", with_runtime=False))
     files.update(render_observer(observer, with_runtime=False))
     ctx = _context(name, phases, switches, observer, Ts, y_names, u_names, initial)
     env = environment()

@@ -85,7 +85,13 @@ empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, c
     for (i = 0; i < nr; i++) {
         h->theta[nx + c->nu + i] = c->ref[h->phase][i];
     }
-    st |= c->law[h->phase](h->theta, u, &h->law_index);
+    {
+        empc_status_t ls = c->law[h->phase](h->theta, u, &h->law_index);
+        if ((ls & EMPC_STATUS_MEAS_NAN) != 0u) {
+            empc_ctl_safe(c, u);
+        }
+        st |= ls;
+    }
     /* 4. the applied input */
     st |= c->ops.input(obs, u);
     for (i = 0; i < c->nu; i++) {
@@ -96,4 +102,44 @@ empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, c
     }
     h->status = st;
     return st;
+}
+
+empc_status_t empc_ctl_law_q31(empc_ctl_law_q31_fn law, uint8_t p, uint8_t nu, const float32_t *theta_scale,
+                               const float32_t *u_unscale, const float32_t *theta, float32_t *u,
+                               uint16_t *law_index)
+{
+    q31_t tq[EMPC_CTL_MAX_THETA];
+    q31_t uq[EMPC_CTL_MAX_U];
+    uint8_t j;
+    if (p > EMPC_CTL_MAX_THETA || nu > EMPC_CTL_MAX_U) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    for (j = 0; j < p; j++) {
+        float32_t v = theta[j];
+        double x;
+        if (!(v == v) || v > 3.4028234e38f || v < -3.4028234e38f) {
+            for (j = 0; j < nu; j++) {
+                u[j] = 0.0f;
+            }
+            if (law_index != 0) {
+                *law_index = 0xFFFFu;
+            }
+            return EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN;
+        }
+        x = (double)v * (double)theta_scale[j];
+        if (x >= 2147483647.0) {
+            tq[j] = (q31_t)2147483647;
+        } else if (x <= -2147483647.0) {
+            tq[j] = (q31_t)(-2147483647);
+        } else {
+            tq[j] = (q31_t)(x >= 0.0 ? x + 0.5 : x - 0.5);
+        }
+    }
+    {
+        empc_status_t st = law(tq, uq, law_index);
+        for (j = 0; j < nu; j++) {
+            u[j] = (float32_t)((double)uq[j] * (double)u_unscale[j]);
+        }
+        return st;
+    }
 }
