@@ -16,6 +16,9 @@ import highspy
 __all__ = ["chebyshev", "lp_max", "LPStats"]
 
 _INF = 1e30
+#: DAQP's proximal LP iterations are capped; a capped LP goes to HiGHS, which is
+#: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).
+DAQP_LP_ITER_LIMIT = 400
 
 
 class LPStats:
@@ -116,7 +119,7 @@ def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None):
     LPStats.daqp += 1
     if bl is None:
         bl = np.full(bu.shape[0], -_INF)
-    x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12)
+    x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12, iter_limit=DAQP_LP_ITER_LIMIT)
     if flag == 1 or flag == 2:
         ok, x = _certify(c, A, bu, bl, x, info["lam"])
         if not ok:
