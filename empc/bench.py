@@ -222,7 +222,7 @@ def leaf_paths(tree) -> list[tuple[int, list[tuple[int, bool]]]]:
 
 
 def deepest_thetas(tree, k: int, recorded: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Parameters that reach the ``k`` deepest leaves of ``tree`` (as float32, as the C sees them).
+    r"""Parameters that reach the ``k`` deepest leaves of ``tree`` (as float32, as the C sees them).
 
     For each leaf, deepest first, an LP finds the Chebyshev centre of its cell — the box
     intersected with the half-spaces along its path (left: :math:`a^\top\theta \le b`,
@@ -1098,11 +1098,13 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     z_m4 = dwords[:, :nq].view(np.float32).astype(float)
     flags = dwords[:, nq].astype(np.int32)
     iters = dwords[:, nq + 1].astype(np.int64)
-    du = []
+    du, disagree = [], 0
     for th, z, fl in zip(theta_qp.astype(float), z_m4, flags):
-        zr, _ = solve_condensed(dq.cmpc, np.clip(th, dq.cmpc.theta_min_phys, dq.cmpc.theta_max_phys))
+        thc = np.clip(th, dq.cmpc.theta_min_phys, dq.cmpc.theta_max_phys)
+        zr, _ = solve_condensed(dq.cmpc, thc)
+        disagree += int((zr is None) != (fl < 0))
         if zr is not None and fl > 0:
-            du.append(float(np.max(np.abs(dq.cmpc.first_move(th, z) - dq.cmpc.first_move(th, zr)))))
+            du.append(float(np.max(np.abs(dq.cmpc.first_move(thc, z) - dq.cmpc.first_move(thc, zr)))))
     size_daqp = _size(tools, daqp_objs, cmds)
     daqp_lib = _linked_size(tools, delf, d_syms | dh_syms)
     ctl_lib = _linked_size(tools, elf, ctl_syms | harness_syms)
@@ -1163,11 +1165,14 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "daqp_version": DAQP_VERSION, "daqp_phase": dq.spec.name, "daqp_precision": "single",
         "daqp_n_theta": int(theta_qp.shape[0]),
         "daqp_host_ns_median": float(np.median(dhost_ns[:, 0])), "daqp_host_ns_max": int(dhost_ns[:, 0].max()),
-        "daqp_m4_instructions_max": daqp_worst_i, "daqp_m4_instructions_median": float(np.median(d_ins)),
+        "daqp_m4_instructions_max": daqp_worst_i,
+        "daqp_m4_instructions_max_feasible": int(d_ins[flags > 0].max()) if np.any(flags > 0) else None, "daqp_m4_instructions_median": float(np.median(d_ins)),
         "daqp_m4_cycles_est_max": daqp_worst_hi, "daqp_m4_cycles_est_low_of_max": int(d_lo[np.argmax(d_hi)]),
         "daqp_budget_fraction": daqp_worst_hi / budget_cycles,
         "daqp_iterations_max": int(iters.max()), "daqp_exitflags": sorted({int(f) for f in flags}),
         "daqp_u_max_abs_diff_vs_python": float(max(du)) if du else None,
+        "daqp_feasibility_disagreements_vs_python": disagree,
+        "daqp_exitflag_counts": {str(int(f)): int(np.sum(flags == f)) for f in np.unique(flags)},
         "daqp_flash_bytes": size_daqp["flash"], "daqp_ram_static_bytes": size_daqp["ram"],
         "daqp_heap_bytes": int(dstack[2]), "daqp_ram_bytes": size_daqp["ram"] + int(dstack[2]),
         "daqp_flash_library_bytes": daqp_lib,

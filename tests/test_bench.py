@@ -1,0 +1,207 @@
+"""empc bench: instruction counting, the cycle model, the target build and the JSON.
+
+Needs gcc, arm-none-eabi-gcc (+ newlib) and qemu-system-arm: missing tools fail under CI
+(``CI`` set) and skip elsewhere. DAQP's sdist is fetched from PyPI (cached); only a failed
+fetch skips the run, with pip's reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from empc import bench
+
+REQUIRED = ("host_step_ns_median", "host_step_ns_max", "m4_instructions_max", "m4_cycles_est_max",
+            "budget_fraction", "flash_bytes", "ram_bytes", "stack_bytes", "daqp_m4_instructions_max",
+            "daqp_host_ns_median", "daqp_host_ns_max", "daqp_m4_cycles_est_max", "daqp_instructions_ratio",
+            "clock_mhz", "per_scenario", "commands")
+
+
+@pytest.fixture(scope="module")
+def tools():
+    try:
+        return bench.find_tools()
+    except bench.BenchError as exc:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI: {exc}")
+        pytest.skip(str(exc))
+
+
+@pytest.fixture(scope="module")
+def quick_run(tools, tmp_path_factory):
+    from empc.config import load_config
+
+    try:
+        bench.fetch_daqp()
+    except bench.BenchError as exc:
+        if "could not be fetched" in str(exc):
+            pytest.skip(f"network: {exc}")
+        raise
+    wd = tmp_path_factory.mktemp("bench")
+    doc = bench.run_bench(load_config(), 168.0, quick=True, workdir=wd, progress=lambda s: None)
+    return doc, wd
+
+
+TINY_C = r"""
+void tiny_straight(void);
+void tiny_loop(void);
+__attribute__((naked)) void tiny_straight(void)
+{
+    __asm volatile("movs r0, #0\n adds r0, r0, #1\n adds r0, r0, #2\n ldr r1, [sp]\n ldr r2, [sp, #4]\n"
+                   " bx lr\n");
+}
+__attribute__((naked)) void tiny_loop(void)
+{
+    __asm volatile("movs r0, #10\n 1:\n subs r0, r0, #1\n bne 1b\n bx lr\n");
+}
+"""
+
+TINY_MAIN = r"""
+#include "harness.h"
+void tiny_straight(void);
+void tiny_loop(void);
+int main(void)
+{
+    bench_mark();
+    tiny_straight();
+    bench_mark();
+    tiny_loop();
+    bench_mark();
+    bench_puts("END\n");
+    return 0;
+}
+"""
+
+
+def test_tiny_functions_count_as_by_hand(tools, tmp_path):
+    for name, text in bench.harness_sources().items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "tiny.c").write_text(TINY_C)
+    (tmp_path / "tiny_main.c").write_text(TINY_MAIN)
+    flags = [*bench.STRICT_FLAGS, *bench.TARGET_OPT]
+    h = bench._compile_arm(tools, [tmp_path / "startup.c", tmp_path / "tiny_main.c"], tmp_path, [tmp_path], flags, None)
+    t = bench._compile_arm(tools, [tmp_path / "tiny.c"], tmp_path, [tmp_path], flags, None)
+    elf = tmp_path / "tiny.elf"
+    bench._link_arm(tools, [*h, *t], elf, tmp_path / "an386.ld", None)
+    runs = [bench.measure_target(tools, elf, {"harness": h, "tiny": t}) for _ in range(2)]
+    seg = runs[0][0]
+    # movs, adds, adds, ldr, ldr, bx lr
+    assert seg.instructions.tolist() == [6, 22]  # loop: movs + 10 subs + 10 bne + bx lr
+    # straight: 1+1+1 + ldr 2 + pipelined ldr 1..2 + bx lr 1+P (P = 1..3)
+    # loop: 1 + 10 + 9 taken bne (2..4) + 1 not taken + bx lr (2..4)
+    assert seg.cycles_lo.tolist() == [8, 32] and seg.cycles_hi.tolist() == [11, 52]
+    assert seg.by_category["tiny"][0].tolist() == [6, 22]
+    # deterministic: the same counts run to run
+    assert np.array_equal(runs[1][0].instructions, seg.instructions) and runs[1][3] == runs[0][3]
+
+
+@pytest.mark.parametrize("mnem, ops, kind", [
+    ("ldr.w", "r3, [r2, #4]", "ls"), ("ldr", "r3, [pc, #16]", "ls_literal"), ("bls.n", "1c <f+0x1c>", "branch"),
+    ("vmla.f32", "s0, s1, s2", "vmac"), ("vldrgt", "s15, [r3]", "vls"), ("vdiv.f32", "s0, s1, s2", "vdiv"),
+    ("pop", "{r4, r5, pc}", "lsm"), ("itte", "ne", "it"), ("smull", "r0, r1, r2, r3", "mul"),
+    ("vmov", "r0, r1, d0", "vmov2"), ("vpush", "{d8-d9}", "vlsm"), ("adds", "r0, #1", "alu"),
+])
+def test_classify(mnem, ops, kind):
+    assert bench.classify(mnem, ops)[0] == kind
+
+
+def test_register_lists_price_per_register():
+    assert bench.classify("push", "{r4, r5, r6, lr}")[1:3] == (4, 4)
+    assert bench.classify("vpush", "{d8-d9}")[1] == 4
+    assert bench.classify("pop", "{r4, pc}")[3] is True
+
+
+def test_deepest_thetas_reach_the_tree_depth():
+    from empc.build import design_phases, explicit_law
+    from empc.config import load_config
+
+    cfg = load_config()
+    designs = design_phases(cfg)
+    tree = max((explicit_law(d, cfg.controller.max_table_bytes) for d in designs), key=lambda t: t.stats.depth)
+    th, depth = bench.deepest_thetas(tree, 5)
+    assert depth[0] == tree.stats.depth and np.all(tree.depth_of(th.astype(float)) == depth)
+    assert np.all(th >= tree.theta_min - 1e-6) and np.all(th <= tree.theta_max + 1e-6)
+
+
+def test_bench_json_keys_and_consistency(quick_run):
+    doc, _ = quick_run
+    for k in REQUIRED:
+        assert k in doc, k
+    json.dumps(doc, allow_nan=False)
+    assert math.isclose(doc["budget_fraction"], doc["m4_cycles_est_max"] / (168e6 * doc["Ts_s"]))
+    assert doc["m4_cycles_est_max"] >= doc["m4_cycles_est_low_of_max"] >= doc["m4_instructions_max"] // 2
+    assert doc["m4_cycles_est_max"] >= doc["m4_instructions_max"] > doc["m4_law_instructions_max"] > 0
+    assert doc["m4_instructions_max"] >= max(s["m4_instructions_max"] for s in doc["per_scenario"])
+    assert doc["m4_instructions_max"] <= doc["m4_rest_instructions_max"] + doc["m4_law_instructions_max"]
+    assert doc["host_step_ns_max"] >= doc["host_step_ns_median"] > 0
+    names = {s["name"] for s in doc["per_scenario"]}
+    assert {"nominal", "soft_joint_kj11", "stiff_operator"} <= names and any(n.startswith("noisy") for n in names)
+    assert doc["flash_bytes"] > doc["size"]["text"] // 2 and doc["ram_bytes"] >= doc["state_bytes"] > 0
+    assert math.isclose(doc["daqp_instructions_ratio_law"],
+                        doc["daqp_m4_instructions_max"] / doc["m4_law_instructions_max"])
+
+
+def test_target_computes_what_the_cffi_build_computes(quick_run):
+    doc, _ = quick_run
+    # the qemu run of the cross-compiled controller gives bit-identical outputs to the cffi
+    # build that closed the loop, and to the host timing build
+    assert doc["m4_u_matches_cffi"] and doc["host_u_matches_cffi"] and doc["m4_outputs_match_host"]
+    for w in doc["worst_case_laws"]:
+        assert w["law_index_matches_python"] and w["deepest_leaf_reached"], w
+        assert w["u_max_abs_diff_vs_python"] < 1e-3
+
+
+def test_stack_static_chain_covers_the_measured_high_water(quick_run):
+    doc, _ = quick_run
+    assert doc["stack_chain"][0] == f"{doc['controller']}_step"
+    assert doc["stack_bytes"] >= doc["stack_measured_bytes"] > 0
+    assert sum(doc["stack_frames"].values()) == doc["stack_bytes"]
+
+
+def test_daqp_solves_the_same_qp(quick_run):
+    doc, _ = quick_run
+    # DAQP (float32) and the Python DAQP (float64) agree on which θ are feasible
+    assert doc["daqp_feasibility_disagreements_vs_python"] == 0, doc["daqp_exitflag_counts"]
+    assert doc["daqp_u_max_abs_diff_vs_python"] < 0.1  # single precision vs double, amperes
+    assert doc["daqp_m4_instructions_max"] > doc["m4_law_instructions_max"]
+
+
+def test_counts_are_deterministic(quick_run, tools):
+    doc, wd = quick_run
+    elf = next((wd / "m4").glob("bench_*.elf"))
+    objs = sorted((wd / "m4" / "obj_harness").glob("*.o"))
+    a = bench.measure_target(tools, elf, {"harness": objs})
+    assert a[3] == bench.measure_target(tools, elf, {"harness": objs})[3]
+    n = sum(s["samples"] for s in doc["per_scenario"])
+    assert int(a[0].instructions[:n].max()) == doc["m4_instructions_recorded_max"]
+
+
+def test_cli_writes_json_and_rejects_bad_input(quick_run, tmp_path, monkeypatch):
+    doc, _ = quick_run
+    parser = argparse.ArgumentParser(prog="empc")
+    bench.add_parser(parser.add_subparsers(dest="command"))
+    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: doc)
+    out = tmp_path / "b.json"
+    args = parser.parse_args(["bench", "--json", str(out), "--quick"])
+    assert args.func(args) == 0
+    assert json.loads(out.read_text())["m4_instructions_max"] == doc["m4_instructions_max"]
+    bad = parser.parse_args(["bench", "--clock-mhz", "-5"])
+    with pytest.raises(ValueError, match="--clock-mhz"):
+        bad.func(bad)
+    bad = parser.parse_args(["bench", "--json", str(tmp_path / "nope" / "b.json")])
+    with pytest.raises(ValueError, match="--json"):
+        bad.func(bad)
+
+
+def test_bad_clock_in_api():
+    from empc.config import load_config
+
+    with pytest.raises(ValueError, match="clock-mhz"):
+        bench.run_bench(load_config(), clock_mhz=float("nan"))
