@@ -31,27 +31,54 @@ def built(tmp_path_factory):
     return cfg, build(cfg, out)
 
 
-@pytest.fixture(scope="module")
-def c_laws(built, tmp_path_factory):
+def _compile_laws(cfg, res, tmp, fmt="f32", fixed=None):
     """The generated law functions of every phase, compiled from the build folder."""
     import cffi
-    cfg, res = built
     ffi = cffi.FFI()
     decl = []
-    for d, t in zip(res.designs, res.trees):
-        text = law_cdef(t, f"{cfg.name}_{d.spec.name}")
+    for k, (d, t) in enumerate(zip(res.designs, res.trees)):
+        text = law_cdef(t, f"{cfg.name}_{d.spec.name}", formats=(fmt,),
+                        fixed=None if fixed is None else fixed[k])
         decl.extend(l for l in text.splitlines() if l.startswith("empc_status_t"))
     ffi.cdef("typedef float float32_t; typedef int32_t q31_t; typedef uint32_t empc_status_t;\n" + "\n".join(decl))
-    tag = uuid.uuid4().hex[:10]
-    mod = f"_empc_test_laws_{tag}"
+    mod = f"_empc_test_laws_{uuid.uuid4().hex[:10]}"
     incl = "".join(f'#include "{cfg.name}_{d.spec.name}_law.h"\n' for d in res.designs)
     sources = [str(p) for p in sorted(res.out_dir.glob("*.c"))]
-    ffi.set_source(mod, incl, sources=sources, include_dirs=[str(res.out_dir)], extra_compile_args=["-std=c99", "-O2", "-fno-wrapv", "-fsanitize=undefined", "-fsanitize-undefined-trap-on-error"])
-    path = ffi.compile(tmpdir=str(tmp_path_factory.mktemp("cffi")))
+    ffi.set_source(mod, incl, sources=sources, include_dirs=[str(res.out_dir)],
+                   extra_compile_args=["-std=c99", "-O2", "-fno-wrapv", "-fsanitize=undefined",
+                                       "-fsanitize-undefined-trap-on-error"])
+    path = ffi.compile(tmpdir=str(tmp))
     spec = importlib.util.spec_from_file_location(mod, path)
     m = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(m)
     return m.ffi, m.lib
+
+
+@pytest.fixture(scope="module")
+def c_laws(built, tmp_path_factory):
+    cfg, res = built
+    return _compile_laws(cfg, res, tmp_path_factory.mktemp("cffi"))
+
+
+class _CvxQP:
+    """The condensed QP of a phase in cvxpy (parameters q = f + Fθ, rhs = b + Bθ), solved
+    with Clarabel: compiled once, re-solved per θ."""
+
+    def __init__(self, cmpc):
+        import cvxpy as cp
+        q = cmpc.mpqp
+        self.cmpc, self.z = cmpc, cp.Variable(q.n)
+        self.q, self.rhs = cp.Parameter(q.n), cp.Parameter(q.m)
+        L = np.linalg.cholesky(q.H)
+        self.prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(L.T @ self.z) + self.q @ self.z),
+                               [q.A @ self.z <= self.rhs])
+
+    def first_move(self, theta):
+        import cvxpy as cp
+        q, th = self.cmpc.mpqp, self.cmpc.scale_theta(theta)
+        self.q.value, self.rhs.value = q.f + q.F @ th, q.b + q.B @ th
+        self.prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+        return self.cmpc.first_move(theta, self.z.value)
 
 
 def _c_eval(ffi, lib, fname, Theta, nu):
@@ -120,6 +147,13 @@ def test_three_way_per_phase(built, c_laws, phase):
         assert np.abs(u_py - u_qp).max() <= 1e-6 * scale, name
         assert np.abs(u_c - u_py).max() <= 1e-4 * scale, name
         assert not (st_c & (1 << 6)).any(), f"{name}: C fell back at a feasible point"
+    # the same QP in cvxpy + Clarabel (an independent interior-point solver) on 1000 points
+    cvx = _CvxQP(d.cmpc)
+    u_cvx = np.array([np.clip(cvx.first_move(t), u_lo, u_hi) for t in inside[:1000]])
+    u_py, _, _ = tree.evaluate_batch(inside[:1000])
+    # (Clarabel is an interior-point method: on the Tightening QP, cond(H) ≈ 1e5, it stops
+    # within a few mA of the vertex solution; a wrong region or law would be off by amperes.)
+    assert np.abs(u_cvx - u_py).max() <= 5e-5 * scale
     # the direct MPC (states as variables, cvxpy + Clarabel) agrees with the condensed QP
     for t in inside[:8]:
         u_seq, _ = solve_direct(d.spec.mpc, d.model, t, cfg.plant.output_names)
@@ -213,6 +247,23 @@ def test_q31_law_tables_option(built, tmp_path):
         assert ph["law_format"] == "q31" and 0 < ph["q31_error_bound"][0] < 0.01  # A, of ±80 A
     src = (tmp_path / "q31" / "nutrunner.c").read_text()
     assert "nutrunner_tightening_law_step_q31" in src and "_law_step_f32" not in src
+    # the Q31 C laws against the float64 Python laws, within the stated bound, on 1e4 points
+    ffi, lib = _compile_laws(cfg_q, res_q, tmp_path / "cffi_q31", "q31", res_q.fixed)
+    rng = np.random.default_rng(3)
+    for k, (d, t, fx) in enumerate(zip(res_q.designs, res_q.trees, res_q.fixed)):
+        lo, hi = d.cmpc.theta_min_phys, d.cmpc.theta_max_phys
+        th = lo + (hi - lo) * rng.random((10_000, lo.size))
+        th = th[t.feasible(th)]
+        X = np.ascontiguousarray(fx.quantise_theta(th), dtype=np.int32)
+        U = np.zeros((X.shape[0], t.n_u), dtype=np.int32)
+        fn = getattr(lib, f"{cfg_q.name}_{d.spec.name}_law_step_q31")
+        xb, ub = ffi.cast("q31_t *", ffi.from_buffer(X)), ffi.cast("q31_t *", ffi.from_buffer(U))
+        li = ffi.new("uint16_t *")
+        for n in range(X.shape[0]):
+            fn(xb + n * lo.size, ub + n * t.n_u, li)
+        u_q = fx.u_of(U)
+        u_py, _, _ = t.evaluate_batch(th)
+        assert np.abs(u_q - u_py).max() <= fx.bound.max() * (1 + 1e-9), d.spec.name
     from empc.campaign import compile_controller, run_mpc
     c_q = compile_controller(cfg_q, res_q, tmp_path)
     c_f = compile_controller(cfg, res, tmp_path)
