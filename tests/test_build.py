@@ -272,3 +272,21 @@ def test_q31_law_tables_option(built, tmp_path):
         _, mf = run_mpc(cfg, c_f, seed=seed, t_final=0.3)
         assert mq["final_torque_Nm"] == pytest.approx(mf["final_torque_Nm"], abs=0.05)
         assert mq["joint_stop_s"] == pytest.approx(mf["joint_stop_s"], abs=1e-3)
+
+
+def test_thesis_formulation_config_rebuilds_the_benchmark_mpqp():
+    """examples/nutrunner_thesis.toml keeps the thesis's Tightening MPC as a comparison: its
+    condensed mpQP is the shipped thesis-size benchmark (9 parameters, 11 variables, 150 rows)."""
+    from empc.build import design_phase  # noqa: F401  (the build path condenses the same way)
+    from empc.config_controller import phase_model
+    from empc.discretise import discretise
+    from empc.mpc import condense
+    from empc.mpqp.problem import load_npz
+    cfg = load_config(ROOT / "examples" / "nutrunner_thesis.toml")
+    ph = cfg.controller.phase("tightening")
+    A, B, C, D, names = phase_model(cfg.model, cfg.plant, cfg.params, ph.model, ph.operator, "t")
+    cm = condense(ph.mpc, discretise(A, B, C, D, cfg.Ts, state_names=names), cfg.plant.output_names)
+    ref = load_npz(ROOT / "empc" / "data" / "nutrunner_tightening_thesis_mpqp.npz")
+    assert cm.sizes == (9, 11, 150)
+    for f in ("H", "f", "F", "A", "b", "B", "theta_min", "theta_max"):
+        np.testing.assert_allclose(getattr(cm.mpqp, f), getattr(ref, f), rtol=1e-9, atol=1e-12)
