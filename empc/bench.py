@@ -767,8 +767,34 @@ def _size(tools, objs, log=None) -> dict:
     return {"text": text, "data": data, "bss": bss, "flash": text + data, "ram": data + bss}
 
 
+def _all_symbols(objs, tools) -> set[str]:
+    names = set()
+    for o in objs:
+        out = _run([tools.arm_nm, "--defined-only", str(o)], "arm-none-eabi-nm").stdout
+        names |= {ln.split()[-1] for ln in out.splitlines() if len(ln.split()) == 3}
+    return names
+
+
+def _linked_of(tools, elf: Path, symbols: set[str]) -> dict:
+    """Bytes the linked ELF keeps of ``symbols`` (after --gc-sections): flash and RAM."""
+    out = _run([tools.arm_nm, "-S", "--defined-only", str(elf)], "arm-none-eabi-nm").stdout
+    flash = ram = 0
+    for ln in out.splitlines():
+        p = ln.split()
+        if len(p) == 4 and p[3] in symbols:
+            if p[2] in "tTrRwW":
+                flash += int(p[1], 16)
+            elif p[2] in "dD":
+                flash += int(p[1], 16)
+                ram += int(p[1], 16)
+            elif p[2] in "bB":
+                ram += int(p[1], 16)
+    return {"flash": flash, "ram": ram}
+
+
 def _linked_size(tools, elf: Path, symbols: set[str]) -> int:
-    """Bytes of the linked symbols (code and read-only data) not in ``symbols``."""
+    """Bytes of the linked symbols (code and read-only data) not in ``symbols``: what the C
+    library and libgcc add (memcpy, sqrtf, malloc ...)."""
     out = _run([tools.arm_nm, "-S", "--defined-only", str(elf)], "arm-none-eabi-nm").stdout
     total = 0
     for ln in out.splitlines():
@@ -1005,8 +1031,6 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         tools, elf, {"harness": h_objs, "law": law_objs,
                      "observer_supervisor": [o for o in ctl_objs if o not in law_objs]}, cmds)
     qemu_s = time.perf_counter() - t0
-    harness_syms = set().union(*(_symbols_of(o, tools) for o in h_objs))
-    ctl_syms = set().union(*(_symbols_of(o, tools) for o in ctl_objs))
     stack_words, out_words = parse_console(console)
     n_samples = sum(r.y.shape[0] for r in recs)
     n_law = sum(th.shape[0] for _, th, _, _ in law_sets)
@@ -1088,8 +1112,6 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     delf = ddir / "bench_daqp.elf"
     _link_arm(tools, [*dh_objs, *daqp_objs], delf, ddir / "an386.ld", cmds)
     dseg, dconsole, ddis, n_dlogged = measure_target(tools, delf, {"harness": dh_objs, "daqp": daqp_objs}, cmds)
-    dh_syms = set().union(*(_symbols_of(o, tools) for o in dh_objs))
-    d_syms = set().union(*(_symbols_of(o, tools) for o in daqp_objs))
     dstack, dwords = parse_console(dconsole)
     nq = dq.cmpc.mpqp.H.shape[0]
     dwords = dwords.reshape(theta_qp.shape[0], nq + 2)
@@ -1106,8 +1128,10 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         if zr is not None and fl > 0:
             du.append(float(np.max(np.abs(dq.cmpc.first_move(thc, z) - dq.cmpc.first_move(thc, zr)))))
     size_daqp = _size(tools, daqp_objs, cmds)
-    daqp_lib = _linked_size(tools, delf, d_syms | dh_syms)
-    ctl_lib = _linked_size(tools, elf, ctl_syms | harness_syms)
+    daqp_lib = _linked_size(tools, delf, _all_symbols([*daqp_objs, *dh_objs], tools))
+    daqp_linked = _linked_of(tools, delf, _all_symbols(daqp_objs, tools))
+    ctl_linked = _linked_of(tools, elf, _all_symbols(ctl_objs, tools))
+    ctl_lib = _linked_size(tools, elf, _all_symbols([*ctl_objs, *h_objs], tools))
 
     budget_cycles = clock_mhz * 1e6 * cfg.Ts
     budget_fraction = worst_hi / budget_cycles
@@ -1158,7 +1182,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "goal_budget_fraction_le_0_10": bool(budget_fraction <= 0.10),
         "flash_bytes": size_ctl["flash"], "ram_bytes": size_ctl["ram"] + state_bytes,
         "ram_static_bytes": size_ctl["ram"], "state_bytes": state_bytes,
-        "flash_library_bytes": ctl_lib, "size": size_ctl,
+        "flash_library_bytes": ctl_lib, "size": size_ctl, "flash_linked_bytes": ctl_linked["flash"],
         "stack_bytes": stk["bytes"], "stack_chain": stk["chain"], "stack_frames": stk["frames"],
         "stack_functions_without_su": stk["functions_without_su"],
         "stack_measured_bytes": stack_measured,
@@ -1175,7 +1199,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "daqp_exitflag_counts": {str(int(f)): int(np.sum(flags == f)) for f in np.unique(flags)},
         "daqp_flash_bytes": size_daqp["flash"], "daqp_ram_static_bytes": size_daqp["ram"],
         "daqp_heap_bytes": int(dstack[2]), "daqp_ram_bytes": size_daqp["ram"] + int(dstack[2]),
-        "daqp_flash_library_bytes": daqp_lib,
+        "daqp_flash_library_bytes": daqp_lib, "daqp_flash_linked_bytes": daqp_linked["flash"],
         "daqp_stack_measured_bytes": int(dstack[0] - dstack[1]),
         "daqp_instructions_ratio_law": daqp_worst_i / law_worst_i,
         "daqp_instructions_ratio": daqp_step_i / worst_i,
@@ -1262,3 +1286,20 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="phase whose QP DAQP solves online (default: the law with the most regions)")
     p.set_defaults(func=_cmd_bench)
     return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m empc.bench [CONFIG] --json PATH ...`` (the same as ``empc bench``)."""
+    parser = argparse.ArgumentParser(prog="python -m empc.bench")
+    sub = parser.add_subparsers(dest="command")
+    add_parser(sub)
+    args = parser.parse_args(["bench", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return args.func(args)
+    except (ValueError, BenchError) as exc:
+        print(f"empc bench: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
