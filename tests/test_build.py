@@ -290,3 +290,15 @@ def test_thesis_formulation_config_rebuilds_the_benchmark_mpqp():
     assert cm.sizes == (9, 11, 150)
     for f in ("H", "f", "F", "A", "b", "B", "theta_min", "theta_max"):
         np.testing.assert_allclose(getattr(cm.mpqp, f), getattr(ref, f), rtol=1e-9, atol=1e-12)
+
+
+def test_soft_joint_config_closes_the_loop(tmp_path):
+    """The thesis's soft joint (k_j = 11 Nm/rad) with its own controller, compiled C, delay and noise."""
+    from empc.campaign import compile_controller, run_mpc
+    cfg = load_config(ROOT / "examples" / "nutrunner_soft_joint.toml")
+    res = build(cfg, tmp_path / "soft")
+    c = compile_controller(cfg, res, tmp_path)
+    tr, m = run_mpc(cfg, c, seed=0, t_final=0.45)
+    assert m["final_torque_Nm"] == pytest.approx(50.0, abs=0.4)
+    assert m["joint_stop_s"] < 0.13 and not m["loosened"]
+    assert (tr.info["phase"].astype(int) == 3).any()  # released
