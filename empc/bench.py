@@ -1103,6 +1103,12 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     _host_build(tools, [*daqp_c, ddir / "daqp_glue.c", ddir / "host_main.c"], dinc, dexe,
                 defines=("-DBENCH_HOST_DAQP", "-DDAQP_SINGLE_PRECISION"), strict=False, log=cmds)
     _, dhost_ns, dhost_words = _host_run(dexe, max(3, reps // 4), cmds)
+    lexe = ddir / "bench_host_law"
+    law_fn = f"{name}_{dq.spec.name}_law_step_f32"
+    _host_build(tools, [*ctl_sources, ddir / "host_main.c"], [ctl_dir, ddir], lexe,
+                defines=("-DBENCH_HOST_LAW", f'-DBENCH_LAW_HEADER="{name}_{dq.spec.name}_law.h"',
+                         f"-DBENCH_LAW_FN={law_fn}"), log=cmds)
+    _, lhost_ns, _ = _host_run(lexe, max(3, reps // 4), cmds)
     dobj = ddir / "obj_daqp"
     dobj.mkdir()
     daqp_objs = _compile_arm(tools, [*daqp_c, ddir / "daqp_glue.c"], dobj, dinc,
@@ -1189,6 +1195,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "daqp_version": DAQP_VERSION, "daqp_phase": dq.spec.name, "daqp_precision": "single",
         "daqp_n_theta": int(theta_qp.shape[0]),
         "daqp_host_ns_median": float(np.median(dhost_ns[:, 0])), "daqp_host_ns_max": int(dhost_ns[:, 0].max()),
+        "host_law_ns_median": float(np.median(lhost_ns[:, 0])), "host_law_ns_max": int(lhost_ns[:, 0].max()),
         "daqp_m4_instructions_max": daqp_worst_i,
         "daqp_m4_instructions_max_feasible": int(d_ins[flags > 0].max()) if np.any(flags > 0) else None, "daqp_m4_instructions_median": float(np.median(d_ins)),
         "daqp_m4_cycles_est_max": daqp_worst_hi, "daqp_m4_cycles_est_low_of_max": int(d_lo[np.argmax(d_hi)]),
@@ -1221,8 +1228,9 @@ def format_table(doc: dict) -> str:
     f = doc
     rows = [
         ("", "explicit (empc)", f"DAQP {f['daqp_version']} online"),
-        ("host ns / call, median", f"{f['host_step_ns_median']:.0f}", f"{f['daqp_host_ns_median']:.0f}"),
-        ("host ns / call, max", f"{f['host_step_ns_max']}", f"{f['daqp_host_ns_max']}"),
+        ("host ns / call, median", f"{f['host_step_ns_median']:.0f} (law {f['host_law_ns_median']:.0f})",
+         f"{f['daqp_host_ns_median']:.0f}"),
+        ("host ns / call, max", f"{f['host_step_ns_max']} (law {f['host_law_ns_max']})", f"{f['daqp_host_ns_max']}"),
         ("M4 instructions, worst", f"{f['m4_instructions_max']} (law {f['m4_law_instructions_max']})",
          f"{f['daqp_m4_instructions_max']}"),
         ("M4 cycles est., worst", f"{f['m4_cycles_est_low_of_max']}–{f['m4_cycles_est_max']}",

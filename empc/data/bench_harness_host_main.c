@@ -3,7 +3,9 @@
  * @brief empc bench: host timing loop, clock_gettime(CLOCK_MONOTONIC) around every call.
  *
  * Mode "ctl": replays the recorded readings through the controller's step REPS times;
- * mode "daqp": DAQP's online solve at the recorded parameters REPS times. Prints, per
+ * mode "daqp" (BENCH_HOST_DAQP): DAQP's online solve at the recorded parameters REPS times;
+ * mode "law" (BENCH_HOST_LAW, with BENCH_LAW_HEADER / BENCH_LAW_FN): the explicit law alone
+ * at the same parameters as DAQP. Prints, per
  * call, the fastest and slowest of the REPS times [ns] and the first replay's outputs as
  * bit patterns (the same figures the target harness prints), one line per call.
  */
@@ -14,7 +16,18 @@
 #include <string.h>
 #include <time.h>
 
-#ifdef BENCH_HOST_DAQP
+#if defined(BENCH_HOST_LAW)
+#include BENCH_LAW_HEADER
+#include "daqp_data.h"
+#define BENCH_HOST_DAQP
+#define bench_daqp_setup() 0
+static void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, int *iter)
+{
+    uint16_t law_index = 0xFFFFu;
+    *exitflag = (int)BENCH_LAW_FN(theta_phys, z, &law_index);
+    *iter = (int)law_index;
+}
+#elif defined(BENCH_HOST_DAQP)
 #include "daqp_data.h"
 int bench_daqp_setup(void);
 void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, int *iter);
@@ -71,7 +84,7 @@ int main(int argc, char **argv)
     for (r = 0; r < reps; ++r) {
 #ifdef BENCH_HOST_DAQP
         for (k = 0u; k < n_calls; ++k) {
-            float z[BENCH_QP_N];
+            float z[BENCH_QP_N] = {0.0f};
             int flag = 0, iter = 0;
             int64_t dt;
             t0 = bench_now();
