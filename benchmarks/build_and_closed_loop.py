@@ -38,7 +38,9 @@ def main() -> None:
             t0 = time.perf_counter()
             res = build(cfg, Path(tmp) / f"b{r}")
             walls.append(time.perf_counter() - t0)
-        camp = run_campaign(cfg, res, seeds=args.seeds, workdir=tmp)
+        cfg_soft = load_config(Path(__file__).resolve().parents[1] / "examples" / "nutrunner_soft_joint.toml")
+        res_soft = build(cfg_soft, Path(tmp) / "soft")
+        camp = run_campaign(cfg, res, seeds=args.seeds, workdir=tmp, soft=(cfg_soft, res_soft))
     machine = f"{platform.machine()}, Python {platform.python_version()}, 2 cores shared with other jobs"
     tables = markdown_tables(camp, res.description)
     build_part, rest = tables.split("## Closed loop", 1)

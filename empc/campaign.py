@@ -122,8 +122,12 @@ class Campaign:
 
 
 def run_campaign(cfg: Config, res: BuildResult, seeds: int = 100, robust_seeds: int = 3,
-                 workdir=None) -> Campaign:
-    """Run the whole evaluation (see the module docstring)."""
+                 workdir=None, soft: tuple | None = None, soft_seeds: int = 10) -> Campaign:
+    """Run the whole evaluation (see the module docstring).
+
+    ``soft = (cfg_soft, res_soft)`` adds the soft joint: its own build's compiled C over
+    ``soft_seeds`` noise seeds, and the two-step baseline on that joint.
+    """
     t0 = time.perf_counter()
     c = compile_controller(cfg, res, workdir)
     example, _ = run_mpc(cfg, c, seed=0)
@@ -143,6 +147,16 @@ def run_campaign(cfg: Config, res: BuildResult, seeds: int = 100, robust_seeds: 
         if bl_example is None:
             bl_example = r.trajectory
         baselines.append((name, summarise(label, [r.metrics]), r.preload_N))
+    if soft is not None:
+        cfg_s, res_s = soft
+        cs = compile_controller(cfg_s, res_s, workdir)
+        k_j = cfg_s.params.value("k_j")
+        runs = [run_mpc(cfg_s, cs, seed=s, t_final=0.45)[1] for s in range(soft_seeds)]
+        baselines.append(("mpc_soft_joint", summarise(
+            f"explicit MPC, soft joint k_j = {k_j:g} Nm/rad, compiled C, delay, noise ({soft_seeds} seeds)", runs), 0.0))
+        r = run_scenario(cfg_s, "two_step_stiff")
+        baselines.append(("two_step_soft_joint", summarise(
+            f"two-step, soft joint k_j = {k_j:g} Nm/rad, stiff operator", [r.metrics]), 0.0))
     robust = robustness(cfg, c, robust_seeds)
     return Campaign(mc, full, baselines, robust, example, fs_tr, bl_example,
                     time.perf_counter() - t0, seeds)

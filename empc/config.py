@@ -23,8 +23,7 @@ from typing import Any
 import numpy as np
 
 from .expr import parse_affine, parse_inequality
-from .hybrid import (HybridPlant, LinearCondition, Mode, Monitor, TimerCondition, Transition,
-                     condition_from_output_form, reset_from_map, signal_names)
+from .hybrid import HybridPlant, LinearCondition, Mode, Monitor, TimerCondition, Transition
 from .params import NUTRUNNER_PARAMETERS, Parameter, ParameterTable
 from .sim import Sensor
 
@@ -254,6 +253,7 @@ def _nutrunner_plant(raw: dict) -> tuple[HybridPlant, ParameterTable, str]:
 # --------------------------------------------------------------------------- linear
 
 _TIMER = re.compile(r"^\s*time_since\(\s*([A-Za-z_][A-Za-z0-9_]*)\s*\)\s*(>=|<=|>|<)\s*(.+)$")
+_PHASE_TIMER = re.compile(r"^\s*time_in_phase\s*(>=|<=|>|<)\s*(.+)$")
 
 
 def _linear_plant(raw: dict) -> tuple[HybridPlant, ParameterTable]:
@@ -318,18 +318,10 @@ def _linear_plant(raw: dict) -> tuple[HybridPlant, ParameterTable]:
             raise ConfigError(f"{w}.to: unknown mode {dst!r}; known: {', '.join(byname)}")
         conds = _conditions(tr["guard"], f"{w}.guard", proto, byname[src], consts)
         reset = _table(tr.get("reset", {}), f"{w}.reset")
-        exprs = {}
-        for k, text in reset.items():
+        for k in reset:
             if k not in byname[dst].state_names:
                 raise ConfigError(f"{w}.reset.{k}: {k!r} is not a state of mode {dst!r}")
-            if isinstance(text, (int, float)) and not isinstance(text, bool):
-                text = repr(float(text))
-            try:
-                aff = parse_affine(text, byname[src].state_names, consts, f"{w}.reset.{k}")
-            except ValueError as exc:
-                raise ConfigError(str(exc)) from None
-            exprs[k] = (aff.vector(byname[src].state_names), aff.const)
-        R, r = reset_from_map(byname[src], byname[dst], exprs)
+        R, r = parse_affine_map(reset, f"{w}.reset", byname[src].state_names, byname[dst].state_names, consts)
         event = tr.get("event")
         if event is not None and (not isinstance(event, str) or not re.fullmatch(r"[A-Za-z_]\w*", event)):
             raise ConfigError(f"{w}.event: must be a name, got {event!r}")
@@ -360,30 +352,75 @@ def _linear_plant(raw: dict) -> tuple[HybridPlant, ParameterTable]:
     return plant, params
 
 
-def _conditions(value: Any, where: str, plant: HybridPlant, mode: Mode, consts: Mapping[str, float]):
+def parse_guard(value: Any, where: str, state_names, C, D, output_names, input_names,
+                consts: Mapping[str, float], timer: str = "time_since"):
+    """Conditions of a guard written as text, in state/input coordinates.
+
+    ``value`` is an inequality or a list of them (all must hold), each linear in the states,
+    the outputs (rewritten through ``y = Cx + Du``) and the inputs, or a timer:
+    ``time_since(EVENT) op T`` (``timer = "time_since"``) or ``time_in_phase op T``
+    (``timer = "time_in_phase"``, recorded as the event ``"phase"``).
+    """
     texts = [value] if isinstance(value, str) else value
     if not isinstance(texts, list) or not texts or not all(isinstance(t, str) for t in texts):
         raise ConfigError(f"{where}: must be an inequality string or a list of them, got {value!r}")
-    names = signal_names(plant, mode)
+    names = tuple(state_names) + tuple(output_names) + tuple(input_names)
+    C, D = np.asarray(C, float), np.asarray(D, float)
     out = []
     for j, text in enumerate(texts):
         wj = f"{where}[{j}]" if len(texts) > 1 else where
-        mt = _TIMER.match(text)
+        mt = _TIMER.match(text) if timer == "time_since" else _PHASE_TIMER.match(text)
         if mt:
+            event, op, rhs = (mt.group(1), mt.group(2), mt.group(3)) if timer == "time_since" \
+                else ("phase", mt.group(1), mt.group(2))
             try:
-                dur = parse_affine(mt.group(3), (), consts, wj)
+                dur = parse_affine(rhs, (), consts, wj)
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
-            out.append(TimerCondition(mt.group(1), mt.group(2), dur.const, text))
+            out.append(TimerCondition(event, op, dur.const, text))
             continue
         try:
             form, op = parse_inequality(text, names, consts, wj)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        out.append(condition_from_output_form(
-            mode, form.vector(mode.state_names), form.vector(plant.output_names),
-            form.vector(plant.input_names), form.const, op, text))
+        wy = form.vector(output_names)
+        out.append(LinearCondition(form.vector(state_names) + C.T @ wy, form.vector(input_names) + D.T @ wy,
+                                   op, -form.const, text))
     return tuple(out)
+
+
+def parse_affine_map(exprs: Mapping[str, Any], where: str, source_names, target_names,
+                     consts: Mapping[str, float], keep_missing: bool = True):
+    """``(R, r)`` of ``target = R·source + r`` from per-target affine expressions.
+
+    Targets not named keep the source state of the same name (or 0 when ``keep_missing``;
+    otherwise a missing target that is not a source state is an error).
+    """
+    R = np.zeros((len(target_names), len(source_names)))
+    r = np.zeros(len(target_names))
+    for name in exprs:
+        if name not in target_names:
+            raise ConfigError(f"{where}.{name}: {name!r} is not one of {', '.join(target_names)}")
+    for k, name in enumerate(target_names):
+        if name in exprs:
+            text = exprs[name]
+            if isinstance(text, (int, float)) and not isinstance(text, bool):
+                text = repr(float(text))
+            try:
+                aff = parse_affine(text, source_names, consts, f"{where}.{name}")
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+            R[k], r[k] = aff.vector(source_names), aff.const
+        elif name in source_names:
+            R[k, list(source_names).index(name)] = 1.0
+        elif not keep_missing:
+            raise ConfigError(f"{where}.{name}: {name!r} has no value (name it)")
+    return R, r
+
+
+def _conditions(value: Any, where: str, plant: HybridPlant, mode: Mode, consts: Mapping[str, float]):
+    return parse_guard(value, where, mode.state_names, mode.C, mode.D, plant.output_names,
+                       plant.input_names, consts)
 
 
 # --------------------------------------------------------------------------- sensor

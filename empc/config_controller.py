@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .expr import parse_affine, parse_inequality
+from .config import parse_affine_map, parse_guard
+from .expr import parse_affine
 from .hybrid import HybridPlant, LinearCondition, TimerCondition
 from .mpc import Bound, Input, Interval, LinearSignal, MPCSpec, Slack, Terminal, Track
 from .params import ParameterTable
@@ -243,59 +244,19 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
         A, B, C, D, snames = phase_model(plant_model, plant, params, sp.model, sp.operator, w)
         inputs = [inp.name for inp in sp.mpc.inputs]
         names = tuple(snames) + tuple(plant.output_names) + tuple(inputs)
-        texts = [s["guard"]] if isinstance(s["guard"], str) else s["guard"]
-        if not isinstance(texts, list) or not texts or not all(isinstance(t, str) for t in texts):
-            raise fail(f"{w}.guard: must be an inequality string or a list of them, got {s['guard']!r}")
-        conds = []
-        for j, text in enumerate(texts):
-            wj = f"{w}.guard[{j}]" if len(texts) > 1 else f"{w}.guard"
-            mt = re.match(r"^\s*time_in_phase\s*(>=|<=|>|<)\s*(.+)$", text)
-            if mt:
-                conds.append(TimerCondition("phase", mt.group(1), num(mt.group(2), wj), text))
-                continue
-            try:
-                form, op = parse_inequality(text, names, consts, wj)
-            except ValueError as exc:
-                raise fail(str(exc)) from None
-            wy = form.vector(plant.output_names)
-            wx = form.vector(snames) + np.asarray(C).T @ wy
-            wu = form.vector(inputs) + np.asarray(D).T @ wy
-            conds.append(LinearCondition(wx, wu, op, -form.const, text))
+        conds = parse_guard(s["guard"], f"{w}.guard", snames, C, D, plant.output_names, inputs, consts,
+                            timer="time_in_phase")
         tp = byname[dst]
         reset = table(s.get("reset", {}), f"{w}.reset")
-        R = np.zeros((len(tp.state_names), len(snames)))
-        r = np.zeros(len(tp.state_names))
-        for k, name in enumerate(tp.state_names):
-            if name in reset:
-                text = reset[name]
-                if not isinstance(text, str):
-                    text = repr(num(text, f"{w}.reset.{name}"))
-                try:
-                    aff = parse_affine(text, snames, consts, f"{w}.reset.{name}")
-                except ValueError as exc:
-                    raise fail(str(exc)) from None
-                R[k], r[k] = aff.vector(snames), aff.const
-            elif name in snames:
-                R[k, list(snames).index(name)] = 1.0
-            else:
-                raise fail(f"{w}.reset.{name}: state {name!r} of phase {dst!r} has no value (name it in the reset)")
         for name in reset:
             if name not in tp.state_names:
                 raise fail(f"{w}.reset.{name}: {name!r} is not a state of phase {dst!r}")
+        R, r = parse_affine_map(reset, f"{w}.reset", snames, tp.state_names, consts, keep_missing=False)
         off = table(s.get("offset", {}), f"{w}.offset")
-        E = np.zeros((len(plant.output_names), len(snames)))
-        so = np.zeros(len(plant.output_names))
-        for name, text in off.items():
-            if name not in plant.output_names:
-                raise fail(f"{w}.offset.{name}: {name!r} is not an output ({', '.join(plant.output_names)})")
-            if not isinstance(text, str):
-                text = repr(num(text, f"{w}.offset.{name}"))
-            try:
-                aff = parse_affine(text, snames, consts, f"{w}.offset.{name}")
-            except ValueError as exc:
-                raise fail(str(exc)) from None
-            k = plant.output_names.index(name)
-            E[k], so[k] = aff.vector(snames), aff.const
+        # offset increments: e⁺ = e + E x + s; unnamed outputs do not change
+        E, so = parse_affine_map({k: v for k, v in off.items()}, f"{w}.offset", snames,
+                                 plant.output_names, consts)
+        E[[k for k, o in enumerate(plant.output_names) if o not in off]] = 0.0
         switches.append(SwitchSpec(src, dst, tuple(conds), R, r, str(s.get("name", f"{src}->{dst}")), E, so))
     max_regions = integer(c.get("max_regions", 20000), "controller.max_regions")
     max_bytes = integer(c.get("max_table_bytes", 256 * 1024), "controller.max_table_bytes")

@@ -294,38 +294,3 @@ class HybridPlant:
     def outgoing(self, mode: str) -> tuple[Transition, ...]:
         """Transitions leaving ``mode``, in priority order."""
         return tuple(t for t in self.transitions if t.source == mode)
-
-
-def condition_from_output_form(mode: Mode, state_w: np.ndarray, output_w: np.ndarray,
-                               input_w: np.ndarray, const: float, op: str,
-                               text: str = "") -> LinearCondition:
-    """Build ``state_w·x + output_w·y + input_w·u + const op 0`` in state/input coordinates.
-
-    With :math:`y = Cx + Du + e` this is :math:`(w_x + C^\\top w_y)^\\top x + (w_u + D^\\top w_y)^\\top u
-    \\;\\mathrm{op}\\; -(\\mathrm{const} + w_y^\\top e)`.
-    """
-    wy = np.asarray(output_w, float)
-    wx = np.asarray(state_w, float) + mode.C.T @ wy
-    wu = np.asarray(input_w, float) + mode.D.T @ wy
-    return LinearCondition(wx, wu, op, -float(const) - float(wy @ mode.e), text)
-
-
-def reset_from_map(source: Mode, target: Mode, exprs: Mapping[str, tuple[np.ndarray, float]]
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Reset matrices from per-target-state affine forms over the source states.
-
-    Target states not in ``exprs`` take the source state of the same name, or 0.
-    """
-    R = np.zeros((target.n, source.n))
-    r = np.zeros(target.n)
-    for i, name in enumerate(target.state_names):
-        if name in exprs:
-            R[i], r[i] = exprs[name]
-        elif name in source.state_names:
-            R[i, source.state_names.index(name)] = 1.0
-    return R, r
-
-
-def signal_names(plant: HybridPlant, mode: Mode) -> Sequence[str]:
-    """Names usable in a condition of ``mode``: its states, the outputs and the inputs."""
-    return tuple(mode.state_names) + tuple(plant.output_names) + tuple(plant.input_names)
