@@ -123,7 +123,7 @@ def markdown_tables(camp: Campaign, build_desc: dict, bench: dict | None = None)
     lines.append(row(camp.full_state.label, camp.full_state, False))
     for name, s, pre in camp.baselines:
         lab = s.label + (f" (preload {pre:.1f} N)" if pre else "")
-        lines.append(row(lab, s, False))
+        lines.append(row(lab, s, s.n > 1))
     stiff = dict((n, s) for n, s, _ in camp.baselines)["two_step_stiff"]
     pre = dict((n, s) for n, s, _ in camp.baselines)["two_step_pretensed"]
     m = camp.mc.mean
