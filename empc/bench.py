@@ -654,14 +654,14 @@ def count_instructions(tools: Tools, elf: Path, timeout: float = 900.0, log=None
             buf = tail + buf
             cut = buf.rfind(b"\n") + 1
             tail = buf[cut:]
-            chunks.append(_hex8(_TRACE.findall(buf, 0, cut)))
+            chunks.append(_hex8(_TRACE.findall(buf, 0, cut)).astype(np.uint32))
         rc = proc.wait()
     finally:
         timer.cancel()
     console = con.read_text(errors="replace") if con.exists() else ""
     if rc != 0 or "END" not in console:
         raise BenchError(f"qemu run of {elf.name} failed (exit {rc}); console: {console[-2000:]!r}")
-    return (np.concatenate(chunks) if chunks else np.zeros(0, np.int64)), console
+    return (np.concatenate(chunks) if chunks else np.zeros(0, np.uint32)), console
 
 
 def parse_console(console: str) -> tuple[np.ndarray, np.ndarray]:
@@ -688,35 +688,43 @@ class Segments:
 
 
 def split_segments(dis: Disassembly, pcs: np.ndarray, mark_addr: int, category_of_func: np.ndarray,
-                   categories: tuple[str, ...]) -> Segments:
+                   categories: tuple[str, ...], chunk: int = 1 << 21) -> Segments:
     """Cut the trace at every entry of ``bench_mark`` and sum what lies between, outside the harness.
 
     ``category_of_func[f]`` is the index into ``categories`` of function ``f``; category 0 is
-    the harness (not counted).
+    the harness (not counted). Instructions after the last mark are dropped. Works through
+    the trace in chunks (each with one instruction of context either side, for the branch
+    and load-pipelining rules) so memory stays proportional to ``chunk``.
     """
-    idx = dis.index_of(pcs)
-    nxt = np.append(pcs[1:], -1)
-    lo, hi = cycles_of(dis, idx, nxt)
-    cat = category_of_func[dis.func[idx]]
     marks = np.flatnonzero(pcs == mark_addr)
     if marks.size < 2:
         raise BenchError("fewer than two bench_mark() calls in the trace")
-    starts = marks[:-1]
-    def seg_sum(v):
-        return np.add.reduceat(v, starts)[: starts.size] if v.size else np.zeros(starts.size, np.int64)
-    # everything after the last mark is dropped: reduceat's last bin would run to the end
-    v_end = marks[-1]
-    counted = (cat != 0)
-    counted[v_end:] = False
-    by = {}
-    for ci, cname in enumerate(categories):
-        if ci == 0:
-            continue
-        m = (cat == ci)
-        m[v_end:] = False
-        by[cname] = (seg_sum(m.astype(np.int64)), seg_sum(np.where(m, lo, 0)), seg_sum(np.where(m, hi, 0)))
-    return Segments(seg_sum(counted.astype(np.int64)), seg_sum(np.where(counted, lo, 0)),
-                    seg_sum(np.where(counted, hi, 0)), by)
+    n_seg, n_cat, N = marks.size - 1, len(categories), pcs.size
+    ins = np.zeros((n_cat, n_seg + 2), np.int64)
+    clo = np.zeros((n_cat, n_seg + 2), np.int64)
+    chi = np.zeros((n_cat, n_seg + 2), np.int64)
+    for a in range(0, N, chunk):
+        b = min(a + chunk, N)
+        a0, b1 = max(a - 1, 0), min(b + 1, N)
+        win = pcs[a0:b1].astype(np.int64)
+        idx = dis.index_of(win)
+        nxt = np.append(win[1:], -1)
+        lo, hi = cycles_of(dis, idx, nxt)
+        inner = slice(a - a0, a - a0 + (b - a))
+        lo, hi, idx = lo[inner], hi[inner], idx[inner]
+        cat = category_of_func[dis.func[idx]]
+        # segment of each instruction: 0 before the first mark, k + 1 between mark k and k + 1,
+        # n_seg + 1 after the last mark
+        seg = np.searchsorted(marks, np.arange(a, b), side="right")
+        seg = np.minimum(seg, n_seg + 1)
+        key = cat * (n_seg + 2) + seg
+        size = n_cat * (n_seg + 2)
+        ins += np.bincount(key, minlength=size).reshape(n_cat, n_seg + 2)
+        clo += np.bincount(key, weights=lo, minlength=size).astype(np.int64).reshape(n_cat, n_seg + 2)
+        chi += np.bincount(key, weights=hi, minlength=size).astype(np.int64).reshape(n_cat, n_seg + 2)
+    sl = slice(1, n_seg + 1)
+    by = {categories[c]: (ins[c, sl], clo[c, sl], chi[c, sl]) for c in range(1, n_cat)}
+    return Segments(ins[1:, sl].sum(axis=0), clo[1:, sl].sum(axis=0), chi[1:, sl].sum(axis=0), by)
 
 
 def measure_target(tools: Tools, elf: Path, groups: dict, log=None):
@@ -1038,7 +1046,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         raise BenchError(f"qemu trace: {seg.instructions.size} measured calls, expected {n_samples + n_law}")
     step_words = out_words[: n_samples * (nu + 2)].reshape(n_samples, nu + 2)
     m4_u_matches = bool(np.array_equal(step_words[:, :nu], u_cffi))
-    m4_law_matches_host = bool(np.array_equal(step_words, host_words))
+    m4_matches_host = bool(np.array_equal(step_words, host_words))
 
     # law driven directly: compare with the Python tree
     o = n_samples * (nu + 2)
@@ -1180,7 +1188,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "m4_law_instructions_max": law_worst_i, "m4_rest_instructions_max": int(rest_i.max()),
         "m4_cycles_est_max": worst_hi, "m4_cycles_est_low_of_max": worst_lo,
         "m4_cycles_est_median": float(np.median(hi_step)),
-        "m4_u_matches_cffi": m4_u_matches, "m4_outputs_match_host": m4_law_matches_host,
+        "m4_u_matches_cffi": m4_u_matches, "m4_outputs_match_host": m4_matches_host,
         "worst_case_laws": law_direct,
         "budget_fraction": budget_fraction, "budget_margin": 1.0 - budget_fraction,
         "budget_fraction_low": worst_lo / budget_cycles,
@@ -1192,7 +1200,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "stack_bytes": stk["bytes"], "stack_chain": stk["chain"], "stack_frames": stk["frames"],
         "stack_functions_without_su": stk["functions_without_su"],
         "stack_measured_bytes": stack_measured,
-        "daqp_version": DAQP_VERSION, "daqp_phase": dq.spec.name, "daqp_precision": "single",
+        "daqp_version": DAQP_VERSION, "daqp_sdist_sha256": _sha256(daqp_src.parent.parent / f"daqp-{DAQP_VERSION}.tar.gz"), "daqp_phase": dq.spec.name, "daqp_precision": "single",
         "daqp_n_theta": int(theta_qp.shape[0]),
         "daqp_host_ns_median": float(np.median(dhost_ns[:, 0])), "daqp_host_ns_max": int(dhost_ns[:, 0].max()),
         "host_law_ns_median": float(np.median(lhost_ns[:, 0])), "host_law_ns_max": int(lhost_ns[:, 0].max()),
@@ -1216,6 +1224,10 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "commands": cmds, "seconds": time.perf_counter() - t_start,
     }
     return doc
+
+
+def _sha256(path: Path) -> str | None:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
 
 
 def _version() -> str:
