@@ -971,6 +971,9 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     from .cosim import build_c_controller
     from .mpc import solve_condensed
 
+    if cfg.model != "nutrunner":
+        raise ValueError(f"plant.model = {cfg.model!r}: empc bench records its closed-loop scenarios on the "
+                         "nutrunner plant model only")
     t_start = time.perf_counter()
     tools = find_tools()
     cmds: list[str] = []
