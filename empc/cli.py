@@ -2,6 +2,7 @@
 
 ``empc build [CONFIG] [-o DIR]``
 ``empc report [CONFIG] [-o DIR] [--seeds N] [--bench JSON]``
+``empc bench [CONFIG] --json PATH [--clock-mhz 168] [--quick]``
 ``empc simulate [CONFIG] --scenario NAME --json PATH --plot PATH``
 """
 
@@ -168,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--robust-seeds", type=int, default=3, help="seeds per robustness case (default 3)")
     rp.add_argument("--bench", default=None, metavar="JSON", help="empc bench output to include")
     rp.set_defaults(func=_cmd_report)
+    from . import bench
+    bench.add_parser(sub)
     return ap
 
 
@@ -179,6 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # includes ConfigError
         print(f"empc: error: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:  # a tool failed (bench: qemu, the cross compiler, pip download)
+        from .bench import BenchError
+        if not isinstance(exc, BenchError):
+            raise
+        print(f"empc: bench failed: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
