@@ -501,6 +501,10 @@ class _Explorer:
                 self.n_unresolved += 1
                 continue
             S, d2 = res
+            if S in found:
+                # accepted at this piece within the acceptance tolerance (1e-7), so the
+                # piece is covered by S up to that tolerance: do not split it again
+                continue
             found.append(S)
             E2, e2, lab2 = d2["E"], d2["e"], d2["labels"]
             # z*(θ) is continuous, so the laws of S and of this region agree on the whole
@@ -521,7 +525,7 @@ class _Explorer:
             for k in cand:
                 # does row k of the neighbour cut this piece of the facet?
                 _, val = _lp.lp_max(E2[k], PEf, Pef, eq_row=nrm, eq_rhs=off)
-                if val - e2[k] > 10 * self.tol_facet:
+                if val - e2[k] > 1e-7:          # same tolerance as the acceptance in neighbour_at
                     XEn = np.vstack([XE] + cutE + [-E2[k][None, :]])
                     xen = np.concatenate([xe] + cute + [np.array([-e2[k]])])
                     stack.append((XEn, xen, None, None))
