@@ -16,11 +16,8 @@ import warnings
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from empc.build import design_phase, python_controller, PhaseDesign
 from empc.config import load_config
-from empc.discretise import discretise
 from empc.metrics import nutrunner_metrics
 from empc.models import nutrunner as nr, nutrunner_mpc as nm
 from empc.mpc import Bound, LinearSignal, MPCSpec, Slack, Track, Interval, condense

@@ -243,7 +243,6 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
         sp = byname[src]
         A, B, C, D, snames = phase_model(plant_model, plant, params, sp.model, sp.operator, w)
         inputs = [inp.name for inp in sp.mpc.inputs]
-        names = tuple(snames) + tuple(plant.output_names) + tuple(inputs)
         conds = parse_guard(s["guard"], f"{w}.guard", snames, C, D, plant.output_names, inputs, consts,
                             timer="time_in_phase")
         tp = byname[dst]

@@ -18,7 +18,7 @@ Monitors are conditions that do not switch modes but raise a flag the first time
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np

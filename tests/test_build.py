@@ -277,7 +277,6 @@ def test_q31_law_tables_option(built, tmp_path):
 def test_thesis_formulation_config_rebuilds_the_benchmark_mpqp():
     """examples/nutrunner_thesis.toml keeps the thesis's Tightening MPC as a comparison: its
     condensed mpQP is the shipped thesis-size benchmark (9 parameters, 11 variables, 150 rows)."""
-    from empc.build import design_phase  # noqa: F401  (the build path condenses the same way)
     from empc.config_controller import phase_model
     from empc.discretise import discretise
     from empc.mpc import condense
