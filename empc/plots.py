@@ -34,7 +34,6 @@ def plot_nutrunner_run(tr: Trajectory, path: str | Path, title: str = "", N: flo
     t_ms = tr.t * 1e3
     fig, ax = plt.subplots(4, 1, sharex=True, figsize=(8, 9), constrained_layout=True)
     ax[0].plot(t_ms, tr.output("T_t"), lw=1.0, label="transmission torque $T_t$")
-    theta = tr.state("theta")
     ax[0].set_ylabel("torque [Nm]")
     ax[1].plot(t_ms, tr.state("omega") / N * 60 / (2 * np.pi), lw=1.0, label="tool speed ω/N")
     ax[1].set_ylabel("tool speed [rpm]")
@@ -53,7 +52,6 @@ def plot_nutrunner_run(tr: Trajectory, path: str | Path, title: str = "", N: flo
     for a in ax:
         a.grid(True, alpha=0.3)
         a.legend(loc="best", fontsize=8)
-    del theta
     if title:
         fig.suptitle(title, fontsize=10)
     fig.savefig(path, dpi=110)

@@ -9,12 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from empc.build import BuildError, build, controller_parts
+from empc.build import BuildError, build
 from empc.cli import main
-from empc.codegen.controller import controller_cdef
 from empc.codegen.law import law_cdef
 from empc.config import load_config, parse_config
-from empc.cosim import build_c_controller
 from empc.metrics import nutrunner_metrics
 from empc.models import nutrunner as nr
 from empc.mpc import solve_condensed, solve_direct
@@ -197,10 +195,8 @@ def test_compiled_controller_closes_the_loop(built, tmp_path):
     """Observer + supervisor + four explicit laws, compiled, against the hybrid plant with the
     1 ms delay and sensor noise (slack operator stiffening at t_snug + 120 ms)."""
     cfg, res = built
-    phases, switches, initial = controller_parts(cfg, res.designs, res.trees)
-    cdef = controller_cdef(cfg.name, phases, switches, res.observer, cfg.Ts, cfg.sensor.outputs,
-                           cfg.plant.input_names, initial)
-    ctl = build_c_controller(res.out_dir, cdef, cfg.name, len(cfg.sensor.outputs), 1, workdir=tmp_path)
+    from empc.campaign import compile_controller
+    ctl = compile_controller(cfg, res, tmp_path)
     finals = []
     for seed in range(3):
         tr = simulate(nr.build_plant(cfg.params, "slack_then_stiff"), ctl, 0.35, cfg.Ts, cfg.sensor, h=cfg.h, seed=seed)
