@@ -378,6 +378,12 @@ empc_status_t run_f32(int which, float x, float *u, uint16_t *law_index)
     t.node_index = idx;
     t.node_jump = jmp;
     th[0] = x;
+    if (which == 4) {  /* the inlined evaluator told a parameter count the table does not have */
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 2u);
+    }
+    if (which == 5) {  /* the inlined evaluator with the table's constant p */
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u);
+    }
     return empc_law_eval_f32(&t, th, tc, u, law_index);
 }
 empc_status_t run_q31(int which, int32_t x, int32_t *u, uint16_t *law_index)
@@ -427,8 +433,16 @@ def test_inconsistent_tables_give_the_safe_output_not_a_crash(tmp_path):
     assert m.lib.run_f32(0, -0.5, u, li) == 0 and u[0] == -0.5 and li[0] == 0
     assert m.lib.run_f32(0, 5.0, u, li) == STATUS_CLAMPED and u[0] == 1.0
     assert m.lib.run_q31(0, -7, uq, li) == 0 and uq[0] == -7
-    for which in (1, 2, 3):
+    # the specialised (inlined, unrolled) evaluator agrees with the generic one
+    for x in (-0.5, 0.5, 5.0, -7.0):
+        ug = m.ffi.new("float *")
+        sg = m.lib.run_f32(0, x, ug, li)
+        lg = li[0]
+        assert m.lib.run_f32(5, x, u, li) == sg and u[0] == ug[0] and li[0] == lg
+    for which in (1, 2, 3, 4):
         assert m.lib.run_f32(which, 0.5, u, li) & (1 << 4)  # EMPC_STATUS_BAD_ARG
         assert u[0] == 0.25 and li[0] == NO_LAW
+        if which == 4:
+            continue
         assert m.lib.run_q31(which, 3, uq, li) & (1 << 4)
         assert uq[0] == 5 and li[0] == NO_LAW

@@ -172,6 +172,11 @@ class LawTree:
             if v.size and (v.min() < 0 or v.max() > UINT16_MAX):
                 raise ValueError(f"{name} must fit uint16, got range [{v.min()}, {v.max()}]")
             object.__setattr__(self, name, v)
+        # the C walk tests finiteness only for values outside the box (empc_law_eval_f32_p)
+        for name in ("theta_min", "theta_max"):
+            v = getattr(self, name)
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} must be finite, got {v.tolist()}")
 
     @property
     def p(self) -> int:
@@ -287,8 +292,11 @@ class LawTree:
         status = np.where(np.any(Xc != X, axis=1), STATUS_CLAMPED, 0).astype(np.int64)
 
         def dot(rows, x):
-            acc = np.zeros(x.shape[0], np.float32)
-            for j in range(p):
+            # from the first product on, as the C does (no 0 + first product)
+            if p == 0:
+                return np.zeros(x.shape[0], np.float32)
+            acc = rows[:, 0] * x[:, 0]
+            for j in range(1, p):
                 acc = acc + rows[:, j] * x[:, j]
             return acc
 

@@ -2,116 +2,18 @@
  * @file empc_law.c
  * @brief Explicit MPC law runtime (see empc_law.h for the table layout and status bits).
  */
+/* the generic entry point takes p at run time: unrolling its loops would only add code */
+#define EMPC_LAW_NO_UNROLL
 #include "empc_law.h"
-
-#include <float.h>
 
 #include "empc_fixed.h"
 
-/* Tree walk shared by both formats: test(h) says "left child". Returns the leaf's law or
- * EMPC_LAW_NONE when the tables are inconsistent (index out of range or a cycle). */
-#define EMPC_LAW_WALK(law, test, out_leaf)                                              \
-    do {                                                                                \
-        uint32_t node_ = 0u;                                                            \
-        uint32_t steps_ = 0u;                                                           \
-        (out_leaf) = EMPC_LAW_NONE;                                                     \
-        while (node_ < (law)->n_nodes && steps_ <= (law)->n_nodes) {                   \
-            uint16_t jump_ = (law)->node_jump[node_];                                   \
-            uint16_t idx_ = (law)->node_index[node_];                                   \
-            if (jump_ == 0u) {                                                          \
-                if (idx_ < (law)->n_laws) {                                             \
-                    (out_leaf) = idx_;                                                  \
-                }                                                                       \
-                break;                                                                  \
-            }                                                                           \
-            if (idx_ >= (law)->n_planes) {                                              \
-                break;                                                                  \
-            }                                                                           \
-            node_ += (uint32_t)jump_ + (test(idx_) ? 0u : 1u);                          \
-            ++steps_;                                                                   \
-        }                                                                               \
-    } while (0)
-
 /* ------------------------------------------------------------------------ float32 */
-
-static float32_t empc_law_dot_f32(const float32_t *row, const float32_t *x, uint16_t n)
-{
-    float32_t acc = 0.0f;
-    uint16_t j;
-    for (j = 0u; j < n; ++j) {
-        acc += row[j] * x[j];
-    }
-    return acc;
-}
-
-static void empc_law_safe_f32(const empc_law_f32_t *law, float32_t *u)
-{
-    uint16_t i;
-    for (i = 0u; i < law->n_out; ++i) {
-        u[i] = law->u_safe[i];
-    }
-}
 
 empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *theta,
                                 float32_t *theta_c, float32_t *u, uint16_t *law_index)
 {
-    empc_status_t st = EMPC_STATUS_OK;
-    const uint16_t p = law->n_param;
-    const uint16_t w = (uint16_t)(p + 1u);
-    uint16_t leaf;
-    uint16_t i;
-    if (law_index != 0) {
-        *law_index = EMPC_LAW_NONE;
-    }
-    for (i = 0u; i < p; ++i) {
-        float32_t v = theta[i];
-        if (v != v || v > FLT_MAX || v < -FLT_MAX) {
-            empc_law_safe_f32(law, u);
-            return EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN;
-        }
-        if (v < law->theta_min[i]) {
-            v = law->theta_min[i];
-            st |= EMPC_STATUS_CLAMPED;
-        } else if (v > law->theta_max[i]) {
-            v = law->theta_max[i];
-            st |= EMPC_STATUS_CLAMPED;
-        }
-        theta_c[i] = v;
-    }
-#define EMPC_LAW_TEST_F32(h) \
-    (empc_law_dot_f32(law->plane + (uint32_t)(h) * w, theta_c, p) <= law->plane[(uint32_t)(h) * w + p])
-    EMPC_LAW_WALK(law, EMPC_LAW_TEST_F32, leaf);
-#undef EMPC_LAW_TEST_F32
-    if (leaf == EMPC_LAW_NONE) {
-        empc_law_safe_f32(law, u);
-        return st | EMPC_STATUS_BAD_ARG;
-    }
-    for (i = 0u; i < law->n_feas; ++i) {
-        const float32_t *row = law->feas + (uint32_t)i * w;
-        if (!(empc_law_dot_f32(row, theta_c, p) <= row[p])) {
-            st |= EMPC_STATUS_FALLBACK;
-            break;
-        }
-    }
-    for (i = 0u; i < p; ++i) {
-        /* theta_c becomes the offset from the law's centre (the clamped value is not needed
-         * after the feasibility check) */
-        theta_c[i] -= law->law_center[(uint32_t)leaf * p + i];
-    }
-    for (i = 0u; i < law->n_out; ++i) {
-        const float32_t *row = law->law + ((uint32_t)leaf * law->n_out + i) * w;
-        float32_t v = empc_law_dot_f32(row, theta_c, p) + row[p];
-        if (v < law->u_min[i]) {
-            v = law->u_min[i];
-        } else if (v > law->u_max[i]) {
-            v = law->u_max[i];
-        }
-        u[i] = v;
-    }
-    if (law_index != 0) {
-        *law_index = leaf;
-    }
-    return st;
+    return empc_law_eval_f32_p(law, theta, theta_c, u, law_index, law->n_param);
 }
 
 /* ------------------------------------------------------------------------ Q31 */
@@ -187,7 +89,7 @@ empc_status_t empc_law_eval_q31(const empc_law_q31_t *law, const q31_t *theta,
     st = empc_law_clamp_q31(law->theta_min, law->theta_max, theta, theta_c, p);
 #define EMPC_LAW_TEST_Q31(h) \
     empc_law_le_q31(law->plane_coef + (uint32_t)(h) * p, law->plane_off[h], theta_c, p)
-    EMPC_LAW_WALK(law, EMPC_LAW_TEST_Q31, leaf);
+    EMPC_LAW_WALK_(law, EMPC_LAW_TEST_Q31, leaf);
 #undef EMPC_LAW_TEST_Q31
     if (leaf == EMPC_LAW_NONE) {
         empc_law_copy_q31(law->u_safe, u, law->n_out);
@@ -242,7 +144,7 @@ empc_status_t empc_law_eval_q15(const empc_law_q15_t *law, const q31_t *theta,
     st = empc_law_clamp_q31(law->theta_min, law->theta_max, theta, theta_c, p);
 #define EMPC_LAW_TEST_Q15(h) \
     empc_law_le_q15(law->plane_coef + (uint32_t)(h) * p, law->plane_off[h], theta_c, p)
-    EMPC_LAW_WALK(law, EMPC_LAW_TEST_Q15, leaf);
+    EMPC_LAW_WALK_(law, EMPC_LAW_TEST_Q15, leaf);
 #undef EMPC_LAW_TEST_Q15
     if (leaf == EMPC_LAW_NONE) {
         empc_law_copy_q31(law->u_safe, u, law->n_out);

@@ -22,6 +22,8 @@
 #ifndef EMPC_LAW_H
 #define EMPC_LAW_H
 
+#include <float.h>
+
 #include "empc_types.h"
 
 /** Law index reported when no law was evaluated. */
@@ -125,6 +127,145 @@ typedef struct {
  */
 empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *theta,
                                 float32_t *theta_c, float32_t *u, uint16_t *law_index);
+
+/* ------------------------------------------------------------------------------------------
+ * The float32 evaluation itself, as a static inline function of the parameter count p.
+ * empc_law_eval_f32 calls it with law->n_param; a generated law calls it with its
+ * compile-time constant N_PARAM, so the compiler unrolls every p-term loop and can keep the
+ * clamped parameter in registers for the whole tree walk (on a Cortex-M4F about a third of
+ * the instructions per tree level of the generic loop). Same arithmetic, in the same order,
+ * in both cases: the results are bit-identical.
+ * ------------------------------------------------------------------------------------------ */
+
+#if defined(__GNUC__) && !defined(EMPC_LAW_NO_UNROLL)
+/** Ask GCC/Clang to unroll the next loop completely when its trip count is a constant. */
+#define EMPC_LAW_UNROLL_ _Pragma("GCC unroll 32")
+#else
+#define EMPC_LAW_UNROLL_
+#endif
+
+/* Tree walk shared by all formats: test(h) says "left child". Leaves out_leaf at the leaf's
+ * law, or at EMPC_LAW_NONE when the tables are inconsistent (an index out of range). Every
+ * inner node has node_jump >= 1, so the node number strictly increases and the walk ends
+ * within n_nodes steps whatever the table holds. */
+#define EMPC_LAW_WALK_(law, test, out_leaf)                                             \
+    do {                                                                                \
+        uint32_t node_ = 0u;                                                            \
+        (out_leaf) = EMPC_LAW_NONE;                                                     \
+        while (node_ < (law)->n_nodes) {                                                \
+            const uint16_t jump_ = (law)->node_jump[node_];                             \
+            const uint16_t idx_ = (law)->node_index[node_];                             \
+            if (jump_ == 0u) {                                                          \
+                if (idx_ < (law)->n_laws) {                                             \
+                    (out_leaf) = idx_;                                                  \
+                }                                                                       \
+                break;                                                                  \
+            }                                                                           \
+            if (idx_ >= (law)->n_planes) {                                              \
+                break;                                                                  \
+            }                                                                           \
+            node_ += (uint32_t)jump_ + (test(idx_) ? 0u : 1u);                          \
+        }                                                                               \
+    } while (0)
+
+/** Dot product of p terms accumulated in float32 in index order, starting from the first
+ *  product (0 for p = 0). */
+static inline float32_t empc_law_dot_f32_(const float32_t *row, const float32_t *x, uint16_t p)
+{
+    float32_t acc;
+    uint16_t j;
+    if (p == 0u) {
+        return 0.0f;
+    }
+    acc = row[0] * x[0];
+    EMPC_LAW_UNROLL_
+    for (j = 1u; j < p; ++j) {
+        acc += row[j] * x[j];
+    }
+    return acc;
+}
+
+/** Row [a | b] of p + 1 floats: a . x <= b (false for NaN). */
+static inline int empc_law_le_f32_(const float32_t *row, const float32_t *x, uint16_t p)
+{
+    return empc_law_dot_f32_(row, x, p) <= row[p];
+}
+
+/**
+ * @brief empc_law_eval_f32 with the parameter count as an argument (see above).
+ * @param p  must equal law->n_param (otherwise EMPC_STATUS_BAD_ARG and u_safe)
+ */
+static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const float32_t *theta,
+                                                float32_t *theta_c, float32_t *u,
+                                                uint16_t *law_index, const uint16_t p)
+{
+    const uint32_t w = (uint32_t)p + 1u;
+    empc_status_t st = EMPC_STATUS_OK;
+    uint16_t leaf;
+    uint16_t i;
+    if (law_index != 0) {
+        *law_index = EMPC_LAW_NONE;
+    }
+    if (p != law->n_param) {
+        for (i = 0u; i < law->n_out; ++i) {
+            u[i] = law->u_safe[i];
+        }
+        return EMPC_STATUS_BAD_ARG;
+    }
+    EMPC_LAW_UNROLL_
+    for (i = 0u; i < p; ++i) {
+        float32_t v = theta[i];
+        /* one comparison pair on the common path; NaN fails both and +-Inf is outside
+         * every box, so the non-finite test only runs for values outside the box */
+        if (!(v >= law->theta_min[i] && v <= law->theta_max[i])) {
+            if (v != v || v > FLT_MAX || v < -FLT_MAX) {
+                uint16_t k;
+                for (k = 0u; k < law->n_out; ++k) {
+                    u[k] = law->u_safe[k];
+                }
+                return EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN;
+            }
+            v = (v < law->theta_min[i]) ? law->theta_min[i] : law->theta_max[i];
+            st |= EMPC_STATUS_CLAMPED;
+        }
+        theta_c[i] = v;
+    }
+#define EMPC_LAW_TEST_F32_(h) empc_law_le_f32_(&law->plane[(uint32_t)(h) * w], theta_c, p)
+    EMPC_LAW_WALK_(law, EMPC_LAW_TEST_F32_, leaf);
+#undef EMPC_LAW_TEST_F32_
+    if (leaf == EMPC_LAW_NONE) {
+        for (i = 0u; i < law->n_out; ++i) {
+            u[i] = law->u_safe[i];
+        }
+        return st | EMPC_STATUS_BAD_ARG;
+    }
+    for (i = 0u; i < law->n_feas; ++i) {
+        if (!empc_law_le_f32_(&law->feas[(uint32_t)i * w], theta_c, p)) {
+            st |= EMPC_STATUS_FALLBACK;
+            break;
+        }
+    }
+    EMPC_LAW_UNROLL_
+    for (i = 0u; i < p; ++i) {
+        /* theta_c becomes the offset from the law's centre (the clamped value is not needed
+         * after the feasibility check) */
+        theta_c[i] -= law->law_center[(uint32_t)leaf * p + i];
+    }
+    for (i = 0u; i < law->n_out; ++i) {
+        const float32_t *row = law->law + ((uint32_t)leaf * law->n_out + i) * w;
+        float32_t v = empc_law_dot_f32_(row, theta_c, p) + row[p];
+        if (v < law->u_min[i]) {
+            v = law->u_min[i];
+        } else if (v > law->u_max[i]) {
+            v = law->u_max[i];
+        }
+        u[i] = v;
+    }
+    if (law_index != 0) {
+        *law_index = leaf;
+    }
+    return st;
+}
 
 /**
  * @brief One sample of the Q31 law.
