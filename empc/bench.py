@@ -19,7 +19,7 @@ Figures, all from one run:
   and the stack: worst call chain from ``-fstack-usage`` and the disassembly's call graph
   (:func:`static_stack`), cross-checked by the painted-stack high-water mark on the target.
 * **DAQP** — DAQP's C sources (from its PyPI source distribution, fetched at benchmark
-  time and cached) solving the same condensed QP online at the same recorded θ, on the host
+  time and cached) solving the same condensed QP online at the same θ as the law (recorded, and those that reach the deepest leaves), on the host
   and on the M4F, with the same figures.
 
 :func:`run_bench` returns the JSON document; :func:`add_parser` adds the CLI command.
@@ -1102,7 +1102,12 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     theta_qp = np.vstack([r.theta[r.phase == qp_phase, :pq] for r in recs]).astype(np.float32)
     if quick and theta_qp.shape[0] > 200:
         theta_qp = theta_qp[np.linspace(0, theta_qp.shape[0] - 1, 200).astype(int)]
-    progress(f"DAQP on {theta_qp.shape[0]} recorded θ of phase {dq.spec.name} ...")
+    # DAQP is driven at the same points as the law: the recorded θ and the θ that reach the
+    # deepest leaves of the phase's tree (small regions, many active constraints)
+    n_qp_recorded = theta_qp.shape[0]
+    theta_qp = np.vstack([theta_qp, law_sets[qp_phase][1][:, :pq].astype(np.float32)])
+    progress(f"DAQP on {n_qp_recorded} recorded θ and {theta_qp.shape[0] - n_qp_recorded} "
+             f"worst-case-path θ of phase {dq.spec.name} ...")
     ddir = root / "daqp"
     ddir.mkdir()
     for fn, text in files.items():
@@ -1208,6 +1213,9 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "daqp_host_ns_median": float(np.median(dhost_ns[:, 0])), "daqp_host_ns_max": int(dhost_ns[:, 0].max()),
         "host_law_ns_median": float(np.median(lhost_ns[:, 0])), "host_law_ns_max": int(lhost_ns[:, 0].max()),
         "daqp_m4_instructions_max": daqp_worst_i,
+        "daqp_n_theta_recorded": int(n_qp_recorded),
+        "daqp_m4_instructions_max_recorded": int(d_ins[:n_qp_recorded].max()),
+        "daqp_m4_instructions_max_worst_case_thetas": int(d_ins[n_qp_recorded:].max()),
         "daqp_m4_instructions_max_feasible": int(d_ins[flags > 0].max()) if np.any(flags > 0) else None, "daqp_m4_instructions_median": float(np.median(d_ins)),
         "daqp_m4_cycles_est_max": daqp_worst_hi, "daqp_m4_cycles_est_low_of_max": int(d_lo[np.argmax(d_hi)]),
         "daqp_budget_fraction": daqp_worst_hi / budget_cycles,
