@@ -1038,9 +1038,10 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     law_objs = [o for o in ctl_objs if o.stem.endswith("_law")]
     progress("counting Cortex-M4 instructions under qemu ...")
     t0 = time.perf_counter()
+    obs_objs = [o for o in ctl_objs if o.stem.endswith("_obs") or o.stem in ("empc_observer", "empc_fixed")]
     seg, console, dis, n_logged = measure_target(
-        tools, elf, {"harness": h_objs, "law": law_objs,
-                     "observer_supervisor": [o for o in ctl_objs if o not in law_objs]}, cmds)
+        tools, elf, {"harness": h_objs, "law": law_objs, "observer": obs_objs,
+                     "supervisor": [o for o in ctl_objs if o not in law_objs and o not in obs_objs]}, cmds)
     qemu_s = time.perf_counter() - t0
     stack_words, out_words = parse_console(console)
     n_samples = sum(r.y.shape[0] for r in recs)
@@ -1074,6 +1075,14 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     ins_step = seg.instructions[steps]
     lo_step, hi_step = seg.cycles_lo[steps], seg.cycles_hi[steps]
     law_i, law_lo, law_hi = (a[steps] for a in seg.by_category["law"])
+    # where the instructions of a step go: law, observer (empc_observer, empc_fixed and the
+    # generated observer glue), supervisor (empc_supervisor, empc_controller and the generated
+    # controller glue), library (memcpy and friends)
+    by_cat = {c: v[0][steps] for c, v in seg.by_category.items()}
+    k_worst = int(np.argmax(ins_step))
+    breakdown = {"worst_recorded_step": {c: int(v[k_worst]) for c, v in by_cat.items()},
+                 "max": {c: int(v.max()) for c, v in by_cat.items()},
+                 "median": {c: float(np.median(v)) for c, v in by_cat.items()}}
     rest_i, rest_lo, rest_hi = ins_step - law_i, lo_step - law_lo, hi_step - law_hi
     law_dir_i = max(m["instructions_max"] for m in law_direct) if law_direct else 0
     law_dir_hi = max(m["cycles_est_max"] for m in law_direct) if law_direct else 0
@@ -1197,6 +1206,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "m4_cycles_est_max": worst_hi, "m4_cycles_est_low_of_max": worst_lo,
         "m4_cycles_est_median": float(np.median(hi_step)),
         "m4_u_matches_cffi": m4_u_matches, "m4_outputs_match_host": m4_matches_host,
+        "m4_instructions_by_part": breakdown,
         "worst_case_laws": law_direct,
         "budget_fraction": budget_fraction, "budget_margin": 1.0 - budget_fraction,
         "budget_fraction_low": worst_lo / budget_cycles,
@@ -1273,6 +1283,10 @@ def format_table(doc: dict) -> str:
     lines.append(f"DAQP / explicit worst-case instructions: law {f['daqp_instructions_ratio_law']:.1f}×, "
                  f"whole step {f['daqp_instructions_ratio']:.1f}× (goal ≥ 20×: "
                  f"{'met' if f['goal_daqp_ratio_ge_20'] else 'NOT met'})")
+    parts = f["m4_instructions_by_part"]
+    lines.append("M4 instructions by part (worst recorded step / max over steps / median): " + ", ".join(
+        f"{c} {parts['worst_recorded_step'][c]}/{parts['max'][c]}/{parts['median'][c]:.0f}"
+        for c in parts["max"]))
     lines.append(f"{'scenario':<18} {'samples':>7} {'host med ns':>11} {'host max ns':>11} {'M4 instr max':>12} {'M4 cyc max':>10}")
     for s in f["per_scenario"]:
         lines.append(f"{s['name']:<18} {s['samples']:>7} {s['host_step_ns_median']:>11.0f} {s['host_step_ns_max']:>11} "

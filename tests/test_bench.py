@@ -146,6 +146,15 @@ def test_bench_json_keys_and_consistency(quick_run):
     assert doc["flash_bytes"] > doc["size"]["text"] // 2 and doc["ram_bytes"] >= doc["state_bytes"] > 0
     assert math.isclose(doc["daqp_instructions_ratio_law"],
                         doc["daqp_m4_instructions_max"] / doc["m4_law_instructions_max"])
+    # the parts of a step add up to the step, at the worst recorded step
+    parts = doc["m4_instructions_by_part"]
+    assert set(parts["max"]) == {"law", "observer", "supervisor", "library"}
+    assert sum(parts["worst_recorded_step"].values()) == doc["m4_instructions_recorded_max"]
+    assert parts["max"]["observer"] > 0 and parts["max"]["supervisor"] > 0 and parts["max"]["law"] > 0
+    # DAQP is driven at the recorded θ and at the law's deepest-leaf θ
+    assert doc["daqp_n_theta"] > doc["daqp_n_theta_recorded"] > 0
+    assert doc["daqp_m4_instructions_max"] == max(doc["daqp_m4_instructions_max_recorded"],
+                                                  doc["daqp_m4_instructions_max_worst_case_thetas"])
 
 
 def test_target_computes_what_the_cffi_build_computes(quick_run):
