@@ -34,13 +34,29 @@ static void empc_ctl_safe(const empc_ctl_t *c, float32_t *u)
     }
 }
 
+/* theta[0 .. nx + nu) = [xhat; u_prev] of the current phase; 0 if it does not fit */
+static int empc_ctl_theta_head(const empc_ctl_t *c, empc_ctl_hdr_t *h)
+{
+    const uint8_t nx = c->nx[h->phase];
+    uint8_t i;
+    if (nx > EMPC_CTL_MAX_X || (uint16_t)nx + c->nu + c->n_ref[h->phase] > EMPC_CTL_MAX_THETA) {
+        return 0;
+    }
+    for (i = 0; i < nx; i++) {
+        h->theta[i] = h->xhat[i];
+    }
+    for (i = 0; i < c->nu; i++) {
+        h->theta[nx + i] = h->u_prev[i];
+    }
+    return 1;
+}
+
 empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, const float32_t *y,
                             float32_t *u)
 {
     empc_status_t st;
     uint8_t nx, nr, i;
     int sw;
-    float32_t s[EMPC_CTL_MAX_X + EMPC_CTL_MAX_U];
     if (c == 0 || h == 0 || obs == 0 || y == 0 || u == 0) {
         return EMPC_STATUS_BAD_ARG;
     }
@@ -51,37 +67,30 @@ empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, c
     }
     /* 1. observer */
     st = c->ops.step(obs, y, h->xhat);
-    /* 2. supervisor */
-    nx = c->nx[h->phase];
-    for (i = 0; i < nx; i++) {
-        s[i] = h->xhat[i];
+    /* 2. supervisor, on s = [xhat; u_prev], which is also the head of the law's theta */
+    if (!empc_ctl_theta_head(c, h)) {
+        empc_ctl_safe(c, u);
+        h->status = st | EMPC_STATUS_BAD_ARG;
+        return h->status;
     }
-    for (i = 0; i < c->nu; i++) {
-        s[nx + i] = h->u_prev[i];
-    }
-    sw = empc_supervisor_select(c->sup, h->phase, s, h->samples_in_phase);
+    sw = empc_supervisor_select(c->sup, h->phase, h->theta, h->samples_in_phase);
     if (sw >= 0) {
         empc_status_t rs = c->ops.reset(obs, (uint8_t)sw, h->xhat);
         st |= rs;
         if ((rs & EMPC_STATUS_BAD_ARG) == 0u) {
             h->phase = c->switch_target[sw];
             h->samples_in_phase = 0u;
+            /* the reset changed the estimate (and maybe its size): theta anew */
+            if (!empc_ctl_theta_head(c, h)) {
+                empc_ctl_safe(c, u);
+                h->status = st | EMPC_STATUS_BAD_ARG;
+                return h->status;
+            }
         }
     }
-    /* 3. law */
+    /* 3. law on theta = [xhat; u_prev; r_phase] */
     nx = c->nx[h->phase];
     nr = c->n_ref[h->phase];
-    if ((uint16_t)nx + c->nu + nr > EMPC_CTL_MAX_THETA) {
-        empc_ctl_safe(c, u);
-        h->status = st | EMPC_STATUS_BAD_ARG;
-        return h->status;
-    }
-    for (i = 0; i < nx; i++) {
-        h->theta[i] = h->xhat[i];
-    }
-    for (i = 0; i < c->nu; i++) {
-        h->theta[nx + i] = h->u_prev[i];
-    }
     for (i = 0; i < nr; i++) {
         h->theta[nx + c->nu + i] = c->ref[h->phase][i];
     }
