@@ -19,7 +19,9 @@ Figures, all from one run:
   and the stack: worst call chain from ``-fstack-usage`` and the disassembly's call graph
   (:func:`static_stack`), cross-checked by the painted-stack high-water mark on the target.
 * **DAQP** — DAQP's C sources (from its PyPI source distribution, fetched at benchmark
-  time and cached) solving the same condensed QP online at the same θ as the law (recorded, and those that reach the deepest leaves), on the host
+  time and cached) solving the same condensed QP online at the same θ as the law (recorded,
+  those that reach the deepest leaves, and the Chebyshev centre of every critical region,
+  :func:`region_centres`), on the host
   and on the M4F, with the same figures.
 
 :func:`run_bench` returns the JSON document; :func:`add_parser` adds the CLI command.
@@ -277,6 +279,29 @@ def deepest_thetas(tree, k: int, recorded: np.ndarray | None = None) -> tuple[np
     if not thetas:
         raise BenchError("worst-case path: no leaf of the tree has a non-empty cell")
     return np.array(thetas, np.float32), np.array(depths, int)
+
+
+def region_centres(design) -> np.ndarray:
+    r"""Chebyshev centre of every critical region of ``design.solution`` (physical θ, float32).
+
+    Each region :math:`\{\vartheta : E\vartheta \le e\}` of the scaled mpQP gets the centre of
+    its largest inscribed ball (rows normalised); the scaled centre times ``theta_scale`` is the
+    physical θ. Every region's optimal active set is then exercised once: an online
+    active-set solver's work grows with the active set, so these points probe its worst case
+    as the deepest leaves probe the tree's. Regions thinner than 1e-9 are skipped.
+    """
+    from .mpqp.lp import chebyshev
+
+    out = []
+    for reg in design.solution.regions:
+        E, e = np.asarray(reg.E, float), np.asarray(reg.e, float)
+        nrm = np.linalg.norm(E, axis=1)
+        keep = nrm > 0
+        c, r = chebyshev(E[keep] / nrm[keep, None], e[keep] / nrm[keep], rmax=1.0)
+        if r > 1e-9:
+            out.append(np.asarray(c, float) * design.cmpc.theta_scale)
+    p = len(design.cmpc.theta_names)
+    return np.array(out, np.float32).reshape(-1, p)
 
 
 # ----------------------------------------------------------------------------- C tables
@@ -997,9 +1022,17 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         p = len(d.cmpc.theta_names)
         rec_th = np.vstack([r.theta[r.phase == ph_i, :p] for r in recs])
         th, depth = deepest_thetas(tree, 4 if quick else 16, rec_th)
+        n_deep = th.shape[0]
+        if tree.stats.n_regions > 1:
+            # and every critical region's centre (where DAQP is driven too)
+            cen = region_centres(d)
+            if quick and cen.shape[0] > 20:
+                cen = cen[np.linspace(0, cen.shape[0] - 1, 20).astype(int)]
+            th = np.vstack([th, cen])
         law_sets.append((f"{name}_{d.spec.name}_law_step_f32", th, tree.n_u, ph_i))
         law_meta.append({"phase": d.spec.name, "tree_depth": int(tree.stats.depth),
-                         "depths_driven": [int(x) for x in depth]})
+                         "depths_driven": [int(x) for x in depth],
+                         "n_region_centres": int(th.shape[0] - n_deep)})
 
     # ---------------- host timing of the controller
     hdir = root / "host"
@@ -1059,7 +1092,12 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     for (fn, th, n_out, ph_i), meta in zip(law_sets, law_meta):
         w = out_words[o: o + th.shape[0] * (n_out + 2)].reshape(th.shape[0], n_out + 2)
         o += th.shape[0] * (n_out + 2)
-        U, law_py, _ = res.trees[ph_i].evaluate_batch(th.astype(float))
+        tr = res.trees[ph_i]
+        U, law_py, _ = tr.evaluate_batch(th.astype(float))
+        # size of the terms the float32 law sums, sum_j |K_j theta_j| + |k|: float32 rounding
+        # of tables and sums is relative to it
+        thc = np.clip(th.astype(float), tr.theta_min, tr.theta_max)
+        mag = np.abs(tr.K[law_py] * thc[:, None, :]).sum(axis=2) + np.abs(tr.k[law_py])
         cnt = seg.instructions[k0: k0 + th.shape[0]]
         clo, chi = seg.cycles_lo[k0: k0 + th.shape[0]], seg.cycles_hi[k0: k0 + th.shape[0]]
         k0 += th.shape[0]
@@ -1068,7 +1106,9 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
                      "instructions_max": int(cnt.max()), "instructions_min": int(cnt.min()),
                      "cycles_est_max": int(chi.max()), "cycles_est_low_of_max": int(clo[np.argmax(chi)]),
                      "law_index_matches_python": bool(np.array_equal(w[:, n_out + 1].astype(int), law_py)),
-                     "u_max_abs_diff_vs_python": float(np.max(np.abs(w[:, :n_out].view(np.float32) - U)))})
+                     "u_max_abs_diff_vs_python": float(np.max(np.abs(w[:, :n_out].view(np.float32) - U))),
+                     "u_max_rel_diff_vs_python": float(np.max(np.abs(w[:, :n_out].view(np.float32) - U)
+                                                              / np.maximum(mag, 1e-30)))})
         law_direct.append(meta)
 
     steps = slice(0, n_samples)
@@ -1111,12 +1151,12 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     theta_qp = np.vstack([r.theta[r.phase == qp_phase, :pq] for r in recs]).astype(np.float32)
     if quick and theta_qp.shape[0] > 200:
         theta_qp = theta_qp[np.linspace(0, theta_qp.shape[0] - 1, 200).astype(int)]
-    # DAQP is driven at the same points as the law: the recorded θ and the θ that reach the
-    # deepest leaves of the phase's tree (small regions, many active constraints)
+    # DAQP is driven at the same points as the law: the recorded θ, the θ that reach the
+    # deepest leaves of the phase's tree and the centre of every critical region
     n_qp_recorded = theta_qp.shape[0]
     theta_qp = np.vstack([theta_qp, law_sets[qp_phase][1][:, :pq].astype(np.float32)])
     progress(f"DAQP on {n_qp_recorded} recorded θ and {theta_qp.shape[0] - n_qp_recorded} "
-             f"worst-case-path θ of phase {dq.spec.name} ...")
+             f"worst-case-path and region-centre θ of phase {dq.spec.name} ...")
     ddir = root / "daqp"
     ddir.mkdir()
     for fn, text in files.items():

@@ -164,7 +164,8 @@ def test_target_computes_what_the_cffi_build_computes(quick_run):
     assert doc["m4_u_matches_cffi"] and doc["host_u_matches_cffi"] and doc["m4_outputs_match_host"]
     for w in doc["worst_case_laws"]:
         assert w["law_index_matches_python"] and w["deepest_leaf_reached"], w
-        assert w["u_max_abs_diff_vs_python"] < 1e-3
+        # float32 tables and sums against float64, relative to the size of the summed terms
+        assert w["u_max_rel_diff_vs_python"] < 1e-5, w
 
 
 def test_stack_static_chain_covers_the_measured_high_water(quick_run):
