@@ -113,19 +113,13 @@ empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, c
     return st;
 }
 
-empc_status_t empc_ctl_law_q31(empc_ctl_law_q31_fn law, uint8_t p, uint8_t nu, const float32_t *theta_scale,
-                               const float32_t *u_unscale, const float32_t *theta, float32_t *u,
-                               uint16_t *law_index)
+empc_status_t empc_ctl_theta_q31(uint8_t p, const float32_t *theta_scale, const float32_t *theta,
+                                q31_t *tq, uint8_t nu, float32_t *u, uint16_t *law_index)
 {
-    q31_t tq[EMPC_CTL_MAX_THETA];
-    q31_t uq[EMPC_CTL_MAX_U];
     uint8_t j;
-    if (p > EMPC_CTL_MAX_THETA || nu > EMPC_CTL_MAX_U) {
-        return EMPC_STATUS_BAD_ARG;
-    }
     for (j = 0; j < p; j++) {
-        float32_t v = theta[j];
-        double x;
+        const float32_t v = theta[j];
+        float32_t x;
         if (!(v == v) || v > 3.4028234e38f || v < -3.4028234e38f) {
             for (j = 0; j < nu; j++) {
                 u[j] = 0.0f;
@@ -135,20 +129,52 @@ empc_status_t empc_ctl_law_q31(empc_ctl_law_q31_fn law, uint8_t p, uint8_t nu, c
             }
             return EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN;
         }
-        x = (double)v * (double)theta_scale[j];
-        if (x >= 2147483647.0) {
+        /* theta_scale is a power of two, so x is exact (or +-Inf, saturated below) and all
+         * in float32: a Cortex-M4F has no double-precision unit */
+        x = v * theta_scale[j];
+        if (x >= 2147483648.0f) {
             tq[j] = (q31_t)2147483647;
-        } else if (x <= -2147483647.0) {
+        } else if (x <= -2147483648.0f) {
             tq[j] = (q31_t)(-2147483647);
         } else {
-            tq[j] = (q31_t)(x >= 0.0 ? x + 0.5 : x - 0.5);
+            /* |x| < 2^31: truncation is defined; x - t is the exact fractional part */
+            q31_t t = (q31_t)x;
+            const float32_t r = x - (float32_t)t;
+            if (r >= 0.5f) {
+                ++t;
+            } else if (r <= -0.5f) {
+                --t;
+            }
+            tq[j] = t;
         }
     }
-    {
-        empc_status_t st = law(tq, uq, law_index);
-        for (j = 0; j < nu; j++) {
-            u[j] = (float32_t)((double)uq[j] * (double)u_unscale[j]);
-        }
+    return EMPC_STATUS_OK;
+}
+
+void empc_ctl_u_f32(uint8_t nu, const float32_t *u_unscale, const q31_t *uq, float32_t *u)
+{
+    uint8_t j;
+    for (j = 0; j < nu; j++) {
+        /* one rounding (int32 to float32); the power-of-two scale is exact */
+        u[j] = (float32_t)uq[j] * u_unscale[j];
+    }
+}
+
+empc_status_t empc_ctl_law_q31(empc_ctl_law_q31_fn law, uint8_t p, uint8_t nu, const float32_t *theta_scale,
+                               const float32_t *u_unscale, const float32_t *theta, float32_t *u,
+                               uint16_t *law_index)
+{
+    q31_t tq[EMPC_CTL_MAX_THETA];
+    q31_t uq[EMPC_CTL_MAX_U];
+    empc_status_t st;
+    if (p > EMPC_CTL_MAX_THETA || nu > EMPC_CTL_MAX_U) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    st = empc_ctl_theta_q31(p, theta_scale, theta, tq, nu, u, law_index);
+    if (st != EMPC_STATUS_OK) {
         return st;
     }
+    st = law(tq, uq, law_index);
+    empc_ctl_u_f32(nu, u_unscale, uq, u);
+    return st;
 }

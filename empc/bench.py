@@ -323,7 +323,8 @@ def _write_ctl_tables(dst: Path, name: str, ny: int, nu: int, recs, law_sets) ->
     n_samples = sum(r.y.shape[0] for r in recs)
     out_words = n_samples * (nu + 2) + sum(th.shape[0] * (n_out + 2) for _, th, n_out, _ in law_sets)
     max_out = max([n_out for _, _, n_out, _ in law_sets] + [1])
-    laws_h = "".join(f'#include "{fn.rsplit("_step_f32", 1)[0]}.h"\n' for fn, *_ in law_sets)
+    laws_h = "".join(f'#include "{fn.rsplit("_step_f32", 1)[0]}.h"\n' for fn, *_ in law_sets
+                     if fn.endswith("_step_f32"))
     (dst / "bench_config.h").write_text(
         "/* written by empc bench */\n#ifndef BENCH_CONFIG_H\n#define BENCH_CONFIG_H\n"
         f'#include <stdint.h>\n#include "{name}.h"\n{laws_h}'
@@ -348,6 +349,10 @@ def _write_ctl_tables(dst: Path, name: str, ny: int, nu: int, recs, law_sets) ->
             f"const uint32_t bench_n_law_sets = {n_sets}u;"]
     for i, (_, th, _, _) in enumerate(law_sets):
         body.append(f"static const float bench_theta_{i}[{max(th.size, 1)}] = {{\n    {_c_floats(th)}\n}};")
+    for fn, _, _, ph_i in law_sets:
+        if fn.startswith("bench_phase_law_"):
+            body.append(f"static empc_status_t {fn}(const float32_t *t, float32_t *u, uint16_t *li)\n"
+                        f"{{\n    return {name}_phase_law({ph_i}u, t, u, li);\n}}")
     if n_sets:
         body += [f"const bench_law_fn_t bench_law_fn[{n_sets}] = {{ {', '.join(fn for fn, *_ in law_sets)} }};",
                  f"const uint32_t bench_law_n_theta[{n_sets}] = {{ {', '.join(f'{th.shape[0]}u' for _, th, _, _ in law_sets)} }};",
@@ -1009,7 +1014,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     res = build(cfg, root / "ctl")
     ctl_dir = res.out_dir
     name, ny, nu = cfg.name, len(cfg.sensor.outputs), len(cfg.plant.input_names)
-    phases, switches, initial = controller_parts(cfg, res.designs, res.trees)
+    phases, switches, initial = controller_parts(cfg, res.designs, res.trees, res.fixed)
     cdef = controller_cdef(name, phases, switches, res.observer, cfg.Ts, cfg.sensor.outputs,
                            cfg.plant.input_names, initial)
     ctl = build_c_controller(ctl_dir, cdef, name, ny, nu, workdir=root)
@@ -1029,7 +1034,11 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
             if quick and cen.shape[0] > 20:
                 cen = cen[np.linspace(0, cen.shape[0] - 1, 20).astype(int)]
             th = np.vstack([th, cen])
-        law_sets.append((f"{name}_{d.spec.name}_law_step_f32", th, tree.n_u, ph_i))
+        # float32 laws are driven directly; Q31 laws through the controller's float adapter
+        # (the path the step takes), wrapped in bench_data.c
+        q31_law = res.fixed is not None and res.fixed[ph_i] is not None
+        fn = f"bench_phase_law_{ph_i}" if q31_law else f"{name}_{d.spec.name}_law_step_f32"
+        law_sets.append((fn, th, tree.n_u, ph_i))
         law_meta.append({"phase": d.spec.name, "tree_depth": int(tree.stats.depth),
                          "depths_driven": [int(x) for x in depth],
                          "n_region_centres": int(th.shape[0] - n_deep)})
@@ -1169,10 +1178,9 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
                 defines=("-DBENCH_HOST_DAQP", "-DDAQP_SINGLE_PRECISION"), strict=False, log=cmds)
     _, dhost_ns, dhost_words = _host_run(dexe, max(3, reps // 4), cmds)
     lexe = ddir / "bench_host_law"
-    law_fn = f"{name}_{dq.spec.name}_law_step_f32"
     _host_build(tools, [*ctl_sources, ddir / "host_main.c"], [ctl_dir, ddir], lexe,
-                defines=("-DBENCH_HOST_LAW", f'-DBENCH_LAW_HEADER="{name}_{dq.spec.name}_law.h"',
-                         f"-DBENCH_LAW_FN={law_fn}"), log=cmds)
+                defines=("-DBENCH_HOST_LAW", f'-DBENCH_LAW_HEADER="{name}.h"',
+                         f"-DBENCH_LAW_FN(t,z,li)={name}_phase_law({qp_phase}u,t,z,li)"), log=cmds)
     _, lhost_ns, _ = _host_run(lexe, max(3, reps // 4), cmds)
     dobj = ddir / "obj_daqp"
     dobj.mkdir()

@@ -215,3 +215,21 @@ def test_bad_clock_in_api():
 
     with pytest.raises(ValueError, match="clock-mhz"):
         bench.run_bench(load_config(), clock_mhz=float("nan"))
+
+
+def test_bench_runs_a_q31_controller(tools, tmp_path):
+    """law_format = "q31": the laws are driven through the controller's float adapter (the
+    path the step takes), and the target computes what the cffi build computes."""
+    from empc.config import default_config_path, parse_config
+
+    text = default_config_path().read_text().replace("[controller]\n", '[controller]\nlaw_format = "q31"\n', 1)
+    cfg = parse_config(text, source="nutrunner_q31")
+    doc = bench.run_bench(cfg, 168.0, quick=True, workdir=tmp_path, progress=lambda s: None)
+    assert doc["m4_u_matches_cffi"] and doc["host_u_matches_cffi"] and doc["m4_outputs_match_host"]
+    fns = {w["phase"]: w["function"] for w in doc["worst_case_laws"]}
+    assert fns["tightening"].startswith("bench_phase_law_")
+    for w in doc["worst_case_laws"]:
+        assert w["law_index_matches_python"], w
+        assert w["u_max_rel_diff_vs_python"] < 1e-5, w   # Q31 tables: bound 2.8e-3 A on terms of ~1e4
+    # no double-precision arithmetic on the M4F path: the library share stays small
+    assert doc["m4_instructions_by_part"]["max"]["library"] < 1000

@@ -90,3 +90,11 @@ empc_status_t nutrunner_step(nutrunner_state_t *s, const nutrunner_meas_t *y, nu
     u->status = st;
     return st;
 }
+
+empc_status_t nutrunner_phase_law(uint8_t phase, const float32_t *theta, float32_t *u, uint16_t *law_index)
+{
+    if (phase >= 4u || theta == 0 || u == 0) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    return nutrunner_law[phase](theta, u, law_index);
+}

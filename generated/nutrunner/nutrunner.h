@@ -45,5 +45,11 @@ typedef struct {
 empc_status_t nutrunner_init(nutrunner_state_t *s);
 /** @brief One sample: observer, supervisor, law, saturation. */
 empc_status_t nutrunner_step(nutrunner_state_t *s, const nutrunner_meas_t *y, nutrunner_out_t *u);
+/**
+ * @brief Phase `phase`'s explicit law alone, as the step evaluates it: theta = [xhat; u_prev; r]
+ * in physical units (float32; Q31 phases go through their float adapter). For tests and
+ * benchmarks; a phase out of range gives EMPC_STATUS_BAD_ARG.
+ */
+empc_status_t nutrunner_phase_law(uint8_t phase, const float32_t *theta, float32_t *u, uint16_t *law_index);
 
 #endif /* NUTRUNNER_H */
