@@ -1248,6 +1248,10 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "host_step_ns_median": float(np.median(host_lo)), "host_step_ns_max": int(host_lo.max()),
         "host_step_ns_max_raw": int(host_ns[:, 1].max()), "host_reps": reps, "host_timer_overhead_ns": timer_ns,
         "host_u_matches_cffi": host_matches,
+        # per sample of every scenario, in order (the report's histograms)
+        "host_step_ns_samples": [int(v) for v in host_lo],
+        "m4_instructions_samples": [int(v) for v in ins_step],
+        "m4_cycles_est_samples": [int(v) for v in hi_step],
         "m4_instructions_max": worst_i, "m4_instructions_recorded_max": int(ins_step.max()),
         "m4_instructions_median": float(np.median(ins_step)),
         "m4_law_instructions_max": law_worst_i, "m4_rest_instructions_max": int(rest_i.max()),

@@ -77,18 +77,29 @@ def _robust_plot(camp: Campaign, path: Path) -> None:
 
 
 def _timing_plot(bench: dict, path: Path) -> bool:
-    samples = bench.get("host_step_ns_samples") or bench.get("host_step_ns_all")
-    if not samples:
+    """Histograms of the per-sample cost from ``empc bench``: host ns and estimated M4 cycles
+    (with the sample-period budget at the bench clock)."""
+    host = bench.get("host_step_ns_samples")
+    cyc = bench.get("m4_cycles_est_samples")
+    if not host and not cyc:
         return False
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8.5, 3.2), constrained_layout=True)
-    ax.hist(np.asarray(samples, float), bins=60, color="tab:green")
-    ax.set_xlabel("host time per step [ns]")
-    ax.set_ylabel("samples")
+    panels = [(h, lab) for h, lab in ((host, "host time per step [ns]"),
+                                      (cyc, "Cortex-M4 cycles per step (estimate, high end)")) if h]
+    fig, axes = plt.subplots(1, len(panels), figsize=(8.5 if len(panels) == 1 else 11, 3.2),
+                             constrained_layout=True, squeeze=False)
+    for ax, (vals, lab) in zip(axes[0], panels):
+        ax.hist(np.asarray(vals, float), bins=60, color="tab:green")
+        ax.set_xlabel(lab)
+        ax.set_ylabel("samples")
+        if vals is cyc and "budget_cycles" in bench:
+            b = float(bench["budget_cycles"])
+            ax.axvline(0.10 * b, color="tab:orange", ls="--", label="10 % of the sample period")
+            ax.legend(loc="upper right", fontsize=8)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return True
@@ -144,11 +155,19 @@ def markdown_tables(camp: Campaign, build_desc: dict, bench: dict | None = None)
         lines.append(row(f"{label} ({s.n} seeds)", s))
     if bench:
         lines += ["", "## Per-sample cost (`empc bench`)", "", "| figure | value |", "|---|---|"]
-        for k in ("host_step_ns_median", "host_step_ns_max", "m4_instructions_max", "m4_cycles_est_max",
-                  "budget_fraction", "flash_bytes", "ram_bytes", "stack_bytes", "daqp_m4_instructions_max",
+        for k in ("host_step_ns_median", "host_step_ns_max", "m4_instructions_max", "m4_law_instructions_max",
+                  "m4_cycles_est_max", "budget_fraction", "flash_bytes", "ram_bytes", "stack_bytes",
+                  "daqp_m4_instructions_max", "daqp_instructions_ratio_law", "daqp_instructions_ratio",
                   "clock_mhz"):
             if k in bench:
-                lines.append(f"| `{k}` | {bench[k]} |")
+                v = bench[k]
+                lines.append(f"| `{k}` | {v:.4g} |" if isinstance(v, float) else f"| `{k}` | {v} |")
+        parts = bench.get("m4_instructions_by_part")
+        if parts:
+            lines += ["", "M4 instructions by part of the step:", "", "| part | worst recorded step | max | median |",
+                      "|---|---|---|---|"]
+            for c in parts["max"]:
+                lines.append(f"| {c} | {parts['worst_recorded_step'][c]} | {parts['max'][c]} | {parts['median'][c]:.0f} |")
         if "budget_fraction" in bench:
             bf = float(bench["budget_fraction"])
             verdict = "inside" if bf <= 1.0 else "OVER"

@@ -10,8 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,31 +20,6 @@ REQUIRED = ("host_step_ns_median", "host_step_ns_max", "m4_instructions_max", "m
             "budget_fraction", "flash_bytes", "ram_bytes", "stack_bytes", "daqp_m4_instructions_max",
             "daqp_host_ns_median", "daqp_host_ns_max", "daqp_m4_cycles_est_max", "daqp_instructions_ratio",
             "clock_mhz", "per_scenario", "commands")
-
-
-@pytest.fixture(scope="module")
-def tools():
-    try:
-        return bench.find_tools()
-    except bench.BenchError as exc:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI: {exc}")
-        pytest.skip(str(exc))
-
-
-@pytest.fixture(scope="module")
-def quick_run(tools, tmp_path_factory):
-    from empc.config import load_config
-
-    try:
-        bench.fetch_daqp()
-    except bench.BenchError as exc:
-        if "could not be fetched" in str(exc):
-            pytest.skip(f"network: {exc}")
-        raise
-    wd = tmp_path_factory.mktemp("bench")
-    doc = bench.run_bench(load_config(), 168.0, quick=True, workdir=wd, progress=lambda s: None)
-    return doc, wd
 
 
 TINY_C = r"""

@@ -92,7 +92,7 @@ def test_dare_terminal_gives_the_lqr_gain(Hp):
 
 def test_dare_terminal_in_delta_u_form_gives_the_augmented_lqr_gain():
     model = double_integrator(0.2)
-    Qx, R, Rd = np.diag([1.0, 0.2]), 0.1, 0.7
+    R, Rd = 0.1, 0.7
     spec = MPCSpec(Hp=4, inputs=(Input("u", R=R, R_delta=Rd, prev=Interval("u_prev", -1, 1)),),
                    state_box=DI_BOX, tracks=(Track("p", 1.0), Track("v", 0.2)),
                    terminal=Terminal("dare"))

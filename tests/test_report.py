@@ -7,18 +7,19 @@ import pytest
 from empc.cli import main
 
 
-def test_report_writes_html_markdown_and_plots(tmp_path, capsys):
+def test_report_writes_html_markdown_and_plots(tmp_path, capsys, quick_run):
     out = tmp_path / "rep"
     bench = tmp_path / "bench.json"
-    bench.write_text(json.dumps({"budget_fraction": 0.05, "m4_instructions_max": 1234, "clock_mhz": 168,
-                                 "host_step_ns_samples": [100, 120, 130, 150]}))
+    bdoc = quick_run[0]   # a real `empc bench --quick` of the same config
+    bench.write_text(json.dumps(bdoc))
     assert main(["report", "-o", str(out), "--seeds", "2", "--robust-seeds", "1", "--bench", str(bench)]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == ["campaign.json", "report.html", "report.md", "robustness.png", "timing.png", "trajectories.png"]
     md = (out / "report.md").read_text()
     html = (out / "report.html").read_text()
     assert "## Against the thesis" in md and "<table>" in html and "trajectories.png" in html
-    assert "inside the budget" in md and "5.0 %" in md
+    assert "inside the budget" in md and f"{bdoc['budget_fraction'] * 100:.1f} %" in md
+    assert f"| `m4_instructions_max` | {bdoc['m4_instructions_max']} |" in md and "| observer |" in md
     doc = json.loads((out / "campaign.json").read_text())
     mc = doc["monte_carlo"]
     assert mc["n"] == 2

@@ -238,7 +238,6 @@ class LawTree:
         Theta = np.atleast_2d(np.asarray(Theta, float))
         if Theta.shape[1] != self.p:
             raise ValueError(f"Theta must have {self.p} columns, got shape {Theta.shape}")
-        N = Theta.shape[0]
         finite = np.all(np.isfinite(Theta), axis=1)
         Tc = np.clip(np.where(np.isfinite(Theta), Theta, 0.0), self.theta_min, self.theta_max)
         status = np.where(np.any(Tc != Theta, axis=1), STATUS_CLAMPED, 0)

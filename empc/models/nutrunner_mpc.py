@@ -46,7 +46,7 @@ from __future__ import annotations
 from ..discretise import DiscreteModel, discretise
 from ..mpc import Bound, Input, Interval, LinearSignal, MPCSpec, Slack, Track
 from ..params import NUTRUNNER_PARAMETERS, ParameterTable
-from .nutrunner import OUTPUT_NAMES, design_matrices, tool_speed_to_omega
+from .nutrunner import design_matrices, tool_speed_to_omega
 
 __all__ = ["HP60_OMEGA_STEPS", "design_model", "tightening_spec", "rundown_spec",
            "tightening_box", "rundown_box", "spring_torque", "parameter_set"]
