@@ -6,9 +6,12 @@
 
 #include <float.h>
 
-/* memory layout: [xp | xc | ubuf | e | e_now | yhat | nu | t1 | t2] */
+/* memory layout: [xp | xc | ubuf | e | e_now | w1 | w2], w1: nx_max + ny, w2: nx_max + ny + nu.
+ * The float variant uses w1/w2 as scratch (yhat, innovations, [x; e] of a reset, its outputs,
+ * the sanitised input); the fixed-point variant lays [yhat | nu | t1 | t2] (ny, ny, nx_max,
+ * nx_max) over the same region. */
 typedef struct {
-    uint16_t xp, xc, ub, e, en, yh, nu, t1, t2, len;
+    uint16_t xp, xc, ub, e, en, yh, nu, t1, t2, w1, w2, len;
 } obs_layout_t;
 
 static obs_layout_t obs_layout(uint8_t nx, uint8_t ny, uint8_t nu, uint8_t d)
@@ -19,11 +22,13 @@ static obs_layout_t obs_layout(uint8_t nx, uint8_t ny, uint8_t nu, uint8_t d)
     l.ub = (uint16_t)(2u * nx);
     l.e = (uint16_t)(l.ub + (uint16_t)d * nu);
     l.en = (uint16_t)(l.e + ny);
-    l.yh = (uint16_t)(l.en + ny);
+    l.w1 = (uint16_t)(l.en + ny);
+    l.w2 = (uint16_t)(l.w1 + nx + ny);
+    l.len = (uint16_t)(l.w2 + nx + ny + nu);
+    l.yh = l.w1;
     l.nu = (uint16_t)(l.yh + ny);
     l.t1 = (uint16_t)(l.nu + ny);
     l.t2 = (uint16_t)(l.t1 + nx);
-    l.len = (uint16_t)(l.t2 + nx);
     return l;
 }
 
@@ -48,7 +53,8 @@ static int hdr_ok(uint8_t n_modes, uint8_t n_resets, uint8_t delay, uint16_t mem
         return 0;
     }
     for (j = 0u; j < delay; ++j) {
-        if (h->tag[j] < -1 || (h->tag[j] >= 0 && (uint8_t)h->tag[j] >= n_resets)) {
+        /* -1 -> 0 (none), 0 .. n_resets-1 -> 1 .. n_resets; anything else is larger */
+        if ((uint8_t)((uint8_t)h->tag[j] + 1u) > n_resets) {
             return 0;
         }
     }
@@ -289,27 +295,168 @@ static void copy_f32(float *dst, const float *src, uint16_t n)
     }
 }
 
-/* out = A a + B b + c (A: n x na, B: n x nb; B, c may be NULL). out must not alias a, b. */
-static void matvec_f32(uint8_t n, const float *A, const float *a, uint8_t na, const float *B,
-                       const float *b, uint8_t nb, const float *c, float *out)
+/*
+ * Dense operators are stored column-major: entry (i, j) of an n-row operator at M[j * n + i],
+ * the columns of the a part first, then those of the b part. Every output row i is ONE
+ * sequential float accumulator,
+ *   acc = +0; acc += M_i0 a_0; ...; acc += M_i(na-1) a_(na-1); acc += M_i(na) b_0; ...; acc += c_i,
+ * one rounding per product and per sum in exactly this order (that of
+ * empc.observer.reference._mv). A kernel carries K <= 8 rows at once (each a_j, b_j is
+ * loaded once, the column's K entries are adjacent; one kernel per K, so no row is padded)
+ * but never reassociates a row's sum: the result is bit-identical to a plain row loop.
+ */
+#define EMPC_CM_MAC(K, xv)                                                                  \
+    do {                                                                                    \
+        const float x_ = (xv);                                                              \
+        s0 += p[0] * x_;                                                                    \
+        if ((K) > 1) { s1 += p[1] * x_; }                                                   \
+        if ((K) > 2) { s2 += p[2] * x_; }                                                   \
+        if ((K) > 3) { s3 += p[3] * x_; }                                                   \
+        if ((K) > 4) { s4 += p[4] * x_; }                                                   \
+        if ((K) > 5) { s5 += p[5] * x_; }                                                   \
+        if ((K) > 6) { s6 += p[6] * x_; }                                                   \
+        if ((K) > 7) { s7 += p[7] * x_; }                                                   \
+        p += ld;                                                                            \
+    } while (0)
+
+#define EMPC_CM_STORE(K, k, sk)                                                             \
+    do {                                                                                    \
+        if ((K) > (k)) {                                                                    \
+            out[k] = (c != 0) ? (sk) + c[k] : (sk);                                         \
+        }                                                                                   \
+    } while (0)
+
+/* rows 0 .. K-1 of a block (M, c, out already offset to the block's first row; ld = the
+ * operator's row count, the column stride) */
+#define EMPC_CM_KERNEL(NAME, K)                                                             \
+    static void NAME(const float *M, uint8_t ld, const float *a, uint8_t na, const float *b, \
+                     uint8_t nb, const float *c, float *out)                                \
+    {                                                                                       \
+        const float *p = M;                                                                 \
+        float s0 = 0.0f;                                                                    \
+        float s1 = 0.0f;                                                                    \
+        float s2 = 0.0f;                                                                    \
+        float s3 = 0.0f;                                                                    \
+        float s4 = 0.0f;                                                                    \
+        float s5 = 0.0f;                                                                    \
+        float s6 = 0.0f;                                                                    \
+        float s7 = 0.0f;                                                                    \
+        uint8_t j;                                                                          \
+        for (j = 0u; j < na; ++j) {                                                         \
+            EMPC_CM_MAC(K, a[j]);                                                           \
+        }                                                                                   \
+        for (j = 0u; j < nb; ++j) {                                                         \
+            EMPC_CM_MAC(K, b[j]);                                                           \
+        }                                                                                   \
+        EMPC_CM_STORE(K, 0, s0);                                                            \
+        EMPC_CM_STORE(K, 1, s1);                                                            \
+        EMPC_CM_STORE(K, 2, s2);                                                            \
+        EMPC_CM_STORE(K, 3, s3);                                                            \
+        EMPC_CM_STORE(K, 4, s4);                                                            \
+        EMPC_CM_STORE(K, 5, s5);                                                            \
+        EMPC_CM_STORE(K, 6, s6);                                                            \
+        EMPC_CM_STORE(K, 7, s7);                                                            \
+    }
+
+EMPC_CM_KERNEL(cm_rows1, 1)
+EMPC_CM_KERNEL(cm_rows2, 2)
+EMPC_CM_KERNEL(cm_rows3, 3)
+EMPC_CM_KERNEL(cm_rows4, 4)
+EMPC_CM_KERNEL(cm_rows5, 5)
+EMPC_CM_KERNEL(cm_rows6, 6)
+EMPC_CM_KERNEL(cm_rows7, 7)
+EMPC_CM_KERNEL(cm_rows8, 8)
+
+/* out (n rows) = M [a; b] + c, M column-major (n rows); c (n entries) may be NULL, b unused
+ * when nb = 0. out must not alias a, b or M (it may be c). */
+static void cm_f32(uint8_t n, const float *M, const float *a, uint8_t na, const float *b,
+                   uint8_t nb, const float *c, float *out)
+{
+    uint8_t i = 0u;
+    for (; (uint8_t)(n - i) >= 8u; i = (uint8_t)(i + 8u)) {
+        cm_rows8(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+    }
+    switch ((uint8_t)(n - i)) {
+    case 7u:
+        cm_rows7(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 6u:
+        cm_rows6(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 5u:
+        cm_rows5(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 4u:
+        cm_rows4(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 3u:
+        cm_rows3(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 2u:
+        cm_rows2(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 1u:
+        cm_rows1(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    default:
+        break;
+    }
+}
+
+/* Sparse operator out_i = sum_k va[k] a[ca[k]] (row i's entries of the a part, columns
+ * ascending) + sum_k vb[k] b[cb[k]] (the b part) + c_i: one sequential accumulator per row
+ * as in the dense kernels, with the exact zeros of the matrix left out (as
+ * empc.observer.reference._mv_sparse does). c may be NULL (all zero). */
+static void sp_f32(const empc_sparse_f32_t *op, const float *a, const float *b, float *out)
 {
     uint8_t i;
-    uint8_t j;
-    for (i = 0u; i < n; ++i) {
-        float acc = 0.0f;
-        for (j = 0u; j < na; ++j) {
-            acc += A[(uint16_t)i * na + j] * a[j];
+    uint16_t k = op->ra[0];
+    uint16_t l = op->rb[0];
+    const float *va = op->va;
+    const float *vb = op->vb;
+    for (i = 0u; i < op->n_out; ++i) {
+        const uint16_t ea = op->ra[i + 1u];
+        const uint16_t eb = op->rb[i + 1u];
+        float s = 0.0f;
+        for (; k < ea; ++k) {
+            s += va[k] * a[op->ca[k]];
         }
-        if (B != 0) {
-            for (j = 0u; j < nb; ++j) {
-                acc += B[(uint16_t)i * nb + j] * b[j];
-            }
+        for (; l < eb; ++l) {
+            s += vb[l] * b[op->cb[l]];
         }
-        if (c != 0) {
-            acc += c[i];
+        if (op->c != 0) {
+            s += op->c[i];
         }
-        out[i] = acc;
+        out[i] = s;
     }
+}
+
+/* x_out = Phi^L x + sum_{i<L} Phi^(L-1-i) (Gamma u_i + gamma) of mode m, as the one operator
+ * [P_L W_L] [x; u_0; ...; u_(L-1)] + c_L (column-major, see empc_obs_mode_f32_t). 1 <= L <= dd. */
+static void segment_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t *m, uint8_t len,
+                        const float *x, const float *u, float *out)
+{
+    const uint8_t nx = m->nx;
+    /* operator L starts after those of 1 .. L-1: sum_{l<L} nx (nx + l nu) floats */
+    const uint32_t l1 = (uint32_t)len - 1u;
+    const uint32_t off = (uint32_t)nx * (l1 * nx + (l1 * len / 2u) * t->nu);
+    cm_f32(nx, m->M + off, x, nx, u, (uint8_t)(len * t->nu),
+           (m->c != 0) ? m->c + l1 * nx : m->c, out);
+}
+
+/* Reset r on [x; e] (x: the source mode's state): x+ = map [x; e] into xo (nt values), then
+ * e += offset [x; e] (computed into off, ny values, before e changes). */
+static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
+                               float *xo, float *off)
+{
+    const empc_obs_reset_f32_t *rs = &t->resets[r];
+    uint8_t j;
+    sp_f32(&rs->map, x, e, xo);
+    sp_f32(&rs->offset, x, e, off);
+    for (j = 0u; j < t->ny; ++j) {
+        e[j] += off[j];
+    }
+    return rs->target;
 }
 
 static int is_finite_f32(float v)
@@ -358,26 +505,6 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
     return EMPC_STATUS_OK;
 }
 
-static uint8_t advance_f32(const empc_obs_f32_table_t *t, uint8_t q, const float *x,
-                           const float *u, int8_t tag, float *out, float *tmp, float *e, float *off)
-{
-    const empc_obs_mode_f32_t *m = &t->modes[q];
-    const empc_obs_reset_f32_t *r;
-    uint8_t j;
-    if (tag < 0) {
-        matvec_f32(m->nx, m->Phi, x, m->nx, m->Gamma, u, t->nu, m->gamma, out);
-        return q;
-    }
-    matvec_f32(m->nx, m->Phi, x, m->nx, m->Gamma, u, t->nu, m->gamma, tmp);
-    r = &t->resets[(uint8_t)tag];
-    matvec_f32(t->modes[r->target].nx, r->R, tmp, m->nx, r->Re, e, t->ny, r->r, out);
-    matvec_f32(t->ny, r->E, tmp, m->nx, r->Ee, e, t->ny, r->s, off);
-    for (j = 0u; j < t->ny; ++j) {
-        e[j] += off[j];
-    }
-    return r->target;
-}
-
 empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 const float *y, float *xhat)
 {
@@ -387,57 +514,71 @@ empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
     float *ub = mem + LY.ub;
     float *e = mem + LY.e;
     float *en = mem + LY.en;
-    float *yh = mem + LY.yh;
-    float *nu = mem + LY.nu;
-    float *t1 = mem + LY.t1;
-    float *t2 = mem + LY.t2;
+    float *w1 = mem + LY.w1;
+    float *w2 = mem + LY.w2;
     const empc_obs_mode_f32_t *m;
+    const float *src;
     empc_status_t st = EMPC_STATUS_OK;
     uint8_t j;
     uint8_t q;
+    uint8_t nx;
+    uint8_t pos;
     uint8_t nvalid = 0u;
-    float *cur;
-    float *nxt;
     if (!table_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
-    m = &t->modes[h->mode_delayed];
-    matvec_f32(t->ny, m->C, xp, m->nx, m->D, ub, t->delay > 0u ? t->nu : 0u, 0, yh);
-    for (j = 0u; j < t->ny; ++j) {
-        float v = y[j];
-        if (!is_finite_f32(v)) {
-            nu[j] = 0.0f;
-            st |= EMPC_STATUS_MEAS_NAN;
-        } else if (!(v >= t->y_lo[j] && v <= t->y_hi[j])) {
-            nu[j] = 0.0f;
-            st |= EMPC_STATUS_MEAS_RANGE;
-        } else {
-            nu[j] = (v - yh[j]) - e[j];
-            ++nvalid;
+    q = h->mode_delayed;
+    m = &t->modes[q];
+    nx = m->nx;
+    /* yhat = C xp + D u_{k-d} into w1, innovations into w2 */
+    /* yhat = C xp + D u_{k-d} (D left out when it is zero; with d = 0 it must be) */
+    cm_f32(t->ny, m->CD, xp, nx, ub, m->nd, 0, w1);
+    {
+        const float *lo = t->y_lo;
+        const float *hi = t->y_hi;
+        for (j = 0u; j < t->ny; ++j) {
+            const float v = y[j];
+            /* the bounds are finite: NaN and +-Inf fail this test too */
+            if (v >= lo[j] && v <= hi[j]) {
+                w2[j] = (v - w1[j]) - e[j];
+                ++nvalid;
+            } else {
+                w2[j] = 0.0f;
+                st |= is_finite_f32(v) ? EMPC_STATUS_MEAS_RANGE : EMPC_STATUS_MEAS_NAN;
+            }
         }
     }
     if (nvalid == 0u) {
         st |= EMPC_STATUS_PREDICT_ONLY;
-        copy_f32(xc, xp, m->nx);
+        copy_f32(xc, xp, nx);
     } else {
-        matvec_f32(m->nx, m->L, nu, t->ny, 0, 0, 0u, 0, t1);
-        for (j = 0u; j < m->nx; ++j) {
-            xc[j] = xp[j] + t1[j];
-        }
+        cm_f32(nx, m->L, w2, t->ny, 0, 0u, xp, xc); /* xc = L nu + xp */
     }
+    /* prediction over the delay: one operator per run of inputs without a reset tag, the
+     * tagged reset after each run (at most d runs; one with no tag in the window) */
     copy_f32(en, e, t->ny);
-    copy_f32(t1, xc, m->nx);
-    cur = t1;
-    nxt = t2;
-    q = h->mode_delayed;
-    for (j = 0u; j < t->delay; ++j) {
-        float *sw;
-        q = advance_f32(t, q, cur, ub + (uint16_t)j * t->nu, h->tag[j], nxt, xhat, en, yh);
-        sw = cur;
-        cur = nxt;
-        nxt = sw;
+    src = xc;
+    pos = 0u;
+    while (pos < t->delay) {
+        uint8_t end = pos;
+        while ((uint8_t)(end + 1u) < t->delay && h->tag[end] < 0) {
+            ++end;
+        }
+        if (h->tag[end] < 0) {
+            segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
+                        xhat);
+            src = xhat;
+        } else {
+            segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
+                        w1);
+            q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, w2 + t->nx_max);
+            src = w2;
+        }
+        pos = (uint8_t)(end + 1u);
     }
-    copy_f32(xhat, cur, t->modes[q].nx);
+    if (src != xhat) {
+        copy_f32(xhat, src, t->modes[q].nx);
+    }
     h->status = st;
     return st;
 }
@@ -449,12 +590,9 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     float *xc = mem + LY.xc;
     float *e = mem + LY.e;
     float *en = mem + LY.en;
-    float *yh = mem + LY.yh;
-    float *t1 = mem + LY.t1;
+    float *w2 = mem + LY.w2;
     const empc_obs_reset_f32_t *rs;
-    uint8_t ns;
     uint8_t nt;
-    uint8_t j;
     if (!table_f32_ok(t, h) || r >= t->n_resets) {
         return EMPC_STATUS_BAD_ARG;
     }
@@ -462,19 +600,14 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     if (rs->source != h->mode || (t->delay > 0u && h->tag[t->delay - 1u] >= 0)) {
         return EMPC_STATUS_BAD_ARG;
     }
-    ns = t->modes[rs->source].nx;
     nt = t->modes[rs->target].nx;
-    matvec_f32(nt, rs->R, xhat, ns, rs->Re, en, t->ny, rs->r, t1);
-    matvec_f32(t->ny, rs->E, xhat, ns, rs->Ee, en, t->ny, rs->s, yh);
-    for (j = 0u; j < t->ny; ++j) {
-        en[j] += yh[j];
-    }
-    copy_f32(xhat, t1, nt);
+    (void)apply_reset_f32(t, r, xhat, en, w2, w2 + t->nx_max);
+    copy_f32(xhat, w2, nt);
     if (t->delay > 0u) {
         h->tag[t->delay - 1u] = (int8_t)r;
     } else {
         copy_f32(e, en, t->ny);
-        copy_f32(xc, t1, nt);
+        copy_f32(xc, w2, nt);
         h->mode_delayed = rs->target;
     }
     h->mode = rs->target;
@@ -489,34 +622,42 @@ empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     float *xc = mem + LY.xc;
     float *ub = mem + LY.ub;
     float *e = mem + LY.e;
-    float *yh = mem + LY.yh;
-    float *t1 = mem + LY.t1;
-    float *t2 = mem + LY.t2;
+    float *w1 = mem + LY.w1;
+    float *w2 = mem + LY.w2;
+    float *us = w2 + t->nx_max + t->ny; /* the sanitised input (nu values) */
+    const empc_obs_mode_f32_t *m;
     empc_status_t st = EMPC_STATUS_OK;
     uint16_t j;
     uint16_t n;
     if (!table_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
-    /* a non-finite input is recorded as 0 (t2 holds the sanitised copy) */
+    /* a non-finite input is recorded as 0 */
     for (j = 0u; j < t->nu; ++j) {
         if (is_finite_f32(u[j])) {
-            t2[j] = u[j];
+            us[j] = u[j];
         } else {
-            t2[j] = 0.0f;
+            us[j] = 0.0f;
             st |= EMPC_STATUS_BAD_ARG;
         }
     }
+    m = &t->modes[h->mode_delayed];
+    /* the delayed filter: xp = Phi xc + Gamma u_{k-d} + gamma (the one-step operator) */
     if (t->delay == 0u) {
-        h->mode_delayed = advance_f32(t, h->mode_delayed, xc, t2, -1, xp, t1, e, yh);
+        segment_f32(t, m, 1u, xc, us, xp);
     } else {
-        h->mode_delayed = advance_f32(t, h->mode_delayed, xc, ub, h->tag[0], xp, t1, e, yh);
+        if (h->tag[0] < 0) {
+            segment_f32(t, m, 1u, xc, ub, xp);
+        } else {
+            segment_f32(t, m, 1u, xc, ub, w1);
+            h->mode_delayed = apply_reset_f32(t, (uint8_t)h->tag[0], w1, e, xp, w2);
+        }
         n = (uint16_t)((uint16_t)(t->delay - 1u) * t->nu);
         for (j = 0u; j < n; ++j) {
             ub[j] = ub[j + t->nu];
         }
         for (j = 0u; j < t->nu; ++j) {
-            ub[n + j] = t2[j];
+            ub[n + j] = us[j];
         }
         for (j = 0u; j + 1u < t->delay; ++j) {
             h->tag[j] = h->tag[j + 1u];

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..observer.design import ObserverDesign
 from ..observer.fixed import AffineQ31, FixedTables, quantise_design
+from ..observer.reference import delay_operators
 from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
 
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
@@ -31,8 +32,9 @@ RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.
 
 
 def mem_len(design: ObserverDesign) -> int:
-    """Length of the runtime memory array (``empc_obs_mem_len``)."""
-    return 4 * design.nx_max + design.d * design.m + 4 * design.ny
+    """Length of the runtime memory array (``empc_obs_mem_len``):
+    ``[xp | xc | ubuf | e | e_now | w1 | w2]`` = ``2 nx + d nu + 2 ny + (nx + ny) + (nx + ny + nu)``."""
+    return 4 * design.nx_max + (design.d + 1) * design.m + 4 * design.ny
 
 
 def off_now(design: ObserverDesign) -> int:
@@ -61,6 +63,38 @@ def _affine(prefix: str, op: AffineQ31, arrays: list) -> dict:
     return dict(n_out=op.F.shape[0], n_in=op.F.shape[1], coef=coef, bias=bias, rsh=rsh)
 
 
+def _sparse(prefix: str, A: np.ndarray, B: np.ndarray, c: np.ndarray, farrays: list) -> dict:
+    """Float32 sparse operator ``A a + B b + c`` (``empc_sparse_f32_t``): the entries of ``A``
+    and ``B`` that are not exactly zero in float32, row by row, columns ascending; ``c`` is
+    left out (NULL) when it is all zero."""
+    out = dict(n_out=int(np.shape(A)[0]))
+    for part, M in (("a", A), ("b", B)):
+        M32 = np.asarray(M, np.float64).astype(np.float32)
+        rp, ci, v = [0], [], []
+        for row in M32:
+            nz = np.flatnonzero(row != 0)
+            ci += [int(j) for j in nz]
+            v += [float(row[j]) for j in nz]
+            rp.append(len(ci))
+        if M32.shape[1] > 65535 or len(ci) > 65535:
+            raise ValueError(f"{prefix}: sparse operator too large for uint16 indices")
+        farrays += [dict(ctype="uint16_t", name=f"{prefix}_r{part}", values=rp, fmt="u16"),
+                    dict(ctype="uint16_t", name=f"{prefix}_c{part}", values=ci, fmt="u16"),
+                    dict(ctype="float32_t", name=f"{prefix}_v{part}", values=v, fmt="f32")]
+        out.update({f"r{part}": f"{prefix}_r{part}", f"c{part}": f"{prefix}_c{part}", f"v{part}": f"{prefix}_v{part}"})
+    c32 = np.ravel(np.asarray(c, np.float64).astype(np.float32))
+    out["c"] = "0"
+    if np.any(c32 != 0):
+        out["c"] = f"{prefix}_c"
+        farrays.append(dict(ctype="float32_t", name=f"{prefix}_c", values=[float(x) for x in c32], fmt="f32"))
+    return out
+
+
+def _colmajor(M: np.ndarray) -> np.ndarray:
+    """``M`` in column-major order (the layout of the dense kernels ``cm_f32``)."""
+    return np.asarray(M, np.float64).T.ravel()
+
+
 def _context(design: ObserverDesign, tab: FixedTables) -> dict:
     name = c_ident(design.name, "name")
     _check_sizes(design)
@@ -84,11 +118,25 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
                            gain=_affine(f"{pre}_gain", fm.gain, arrays),
                            step=_affine(f"{pre}_step", fm.step, arrays)))
         fm_ = dict(nx=md.n, comment=md.name)
-        for fld, mat in (("Phi", md.Phi), ("Gamma", md.Gamma), ("gamma", md.gamma), ("C", md.C),
-                         ("D", md.D), ("L", md.L)):
-            nm = f"{pre}_{fld}_f32"
-            farrays.append(dict(ctype="float32_t", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
-            fm_[fld] = nm
+        Pw, Ww, cw = delay_operators(md, design.d)
+        dd, m = Pw.shape[0], design.m
+        ops = [_colmajor(np.hstack([Pw[L - 1], Ww[:, (dd - L) * m:]])) for L in range(1, dd + 1)]
+        farrays.append(dict(ctype="float32_t", name=f"{pre}_M_f32", values=[float(v) for v in np.concatenate(ops)],
+                            fmt="f32"))
+        fm_["M"] = f"{pre}_M_f32"
+        fm_["c"] = "0"
+        if np.any(cw.astype(np.float32) != 0):
+            fm_["c"] = f"{pre}_c_f32"
+            farrays.append(dict(ctype="float32_t", name=f"{pre}_c_f32",
+                                values=[float(v) for v in np.ravel(cw)], fmt="f32"))
+        nd = design.m if np.any(md.D.astype(np.float32) != 0) else 0
+        farrays.append(dict(ctype="float32_t", name=f"{pre}_CD_f32", fmt="f32",
+                            values=[float(v) for v in _colmajor(np.hstack([md.C, md.D[:, :nd]]))]))
+        fm_["CD"] = f"{pre}_CD_f32"
+        fm_["nd"] = nd
+        farrays.append(dict(ctype="float32_t", name=f"{pre}_L_f32", values=[float(v) for v in _colmajor(md.L)],
+                            fmt="f32"))
+        fm_["L"] = f"{pre}_L_f32"
         fmodes.append(fm_)
     qresets, fresets = [], []
     for k, (rs, fr) in enumerate(zip(design.resets, tab.resets)):
@@ -96,13 +144,12 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         qresets.append(dict(source=rs.source, target=rs.target, comment=rs.name,
                             map=_affine(f"{pre}_map", fr.map, arrays),
                             offset=_affine(f"{pre}_offset", fr.offset, arrays)))
-        fr_ = dict(source=rs.source, target=rs.target, comment=rs.name)
-        for fld, mat in (("R", rs.R), ("Re", rs.R_e), ("r", rs.r), ("E", rs.E), ("Ee", rs.E_e), ("s", rs.s)):
-            nm = f"{pre}_{fld}_f32"
-            farrays.append(dict(ctype="float32_t", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
-            fr_[fld] = nm
+        fr_ = dict(source=rs.source, target=rs.target, comment=rs.name,
+                   map=_sparse(f"{pre}_map_f32", rs.R, rs.R_e, rs.r, farrays),
+                   offset=_sparse(f"{pre}_offset_f32", rs.E, rs.E_e, rs.s, farrays))
         fresets.append(fr_)
-    fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "f32": c_float32}
+    fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "u16": lambda v: f"{int(v)}u",
+           "f32": c_float32}
     for a in arrays + farrays:
         vals = [fmt[a["fmt"]](v) for v in a["values"]] or ["0"]  # C forbids empty arrays
         a["n"] = len(vals)
