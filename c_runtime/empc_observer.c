@@ -282,9 +282,22 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /* ================================================================ float32 */
 
+/* hdr_ok for the float table, written out so that it compiles to a few compares */
 static int table_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
 {
-    return hdr_ok(t->n_modes, t->n_resets, t->delay, t->mem_len, empc_obs_mem_len(TQ_ARGS), h);
+    const uint8_t d = t->delay;
+    const uint8_t nr = t->n_resets;
+    uint8_t j;
+    if (d > EMPC_OBS_MAX_DELAY || t->mem_len < empc_obs_mem_len(TQ_ARGS) ||
+        h->mode >= t->n_modes || h->mode_delayed >= t->n_modes) {
+        return 0;
+    }
+    for (j = 0u; j < d; ++j) {
+        if ((uint8_t)((uint8_t)h->tag[j] + 1u) > nr) { /* see hdr_ok */
+            return 0;
+        }
+    }
+    return 1;
 }
 
 static void copy_f32(float *dst, const float *src, uint16_t n)
@@ -403,31 +416,29 @@ static void cm_f32(uint8_t n, const float *M, const float *a, uint8_t na, const 
     }
 }
 
-/* Sparse operator out_i = sum_k va[k] a[ca[k]] (row i's entries of the a part, columns
- * ascending) + sum_k vb[k] b[cb[k]] (the b part) + c_i: one sequential accumulator per row
- * as in the dense kernels, with the exact zeros of the matrix left out (as
+/* Sparse operator out_i = sum of row i's a-part entries v[k] a[ci[k]] (columns ascending),
+ * then its b-part entries v[k] b[ci[k]], then + c_i: one sequential accumulator per row as in
+ * the dense kernels, with the exact zeros of the matrix left out (as
  * empc.observer.reference._mv_sparse does). c may be NULL (all zero). */
 static void sp_f32(const empc_sparse_f32_t *op, const float *a, const float *b, float *out)
 {
+    const uint8_t *cnt = op->cnt;
+    const uint8_t *ci = op->ci;
+    const float *v = op->v;
+    const float *c = op->c;
+    const uint8_t n = op->n_out;
     uint8_t i;
-    uint16_t k = op->ra[0];
-    uint16_t l = op->rb[0];
-    const float *va = op->va;
-    const float *vb = op->vb;
-    for (i = 0u; i < op->n_out; ++i) {
-        const uint16_t ea = op->ra[i + 1u];
-        const uint16_t eb = op->rb[i + 1u];
+    for (i = 0u; i < n; ++i) {
         float s = 0.0f;
-        for (; k < ea; ++k) {
-            s += va[k] * a[op->ca[k]];
+        uint8_t k;
+        for (k = cnt[0]; k != 0u; --k) {
+            s += *v++ * a[*ci++];
         }
-        for (; l < eb; ++l) {
-            s += vb[l] * b[op->cb[l]];
+        for (k = cnt[1]; k != 0u; --k) {
+            s += *v++ * b[*ci++];
         }
-        if (op->c != 0) {
-            s += op->c[i];
-        }
-        out[i] = s;
+        cnt += 2;
+        out[i] = (c != 0) ? s + c[i] : s;
     }
 }
 

@@ -143,18 +143,15 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /* ---------------------------------------------------------------- float32 */
 
-/** Sparse operator, float32: out = A a + B b + c (n_out rows, two input vectors). Row i holds
- *  the entries ra[i] .. ra[i+1]-1 of A (values va in columns ca, ascending) and rb[i] ..
- *  rb[i+1]-1 of B. Only the exact zeros are left out; the accumulation order is that of the
- *  dense rows (A columns, B columns, then c). c may be NULL (all zero). */
+/** Sparse operator, float32: out = A a + B b + c (n_out rows, two input vectors). Row i has
+ *  cnt[2i] entries of A, then cnt[2i+1] entries of B: values v, columns ci (ascending within
+ *  each part), stored row after row. Only the exact zeros are left out; the accumulation
+ *  order is that of the dense rows (A columns, B columns, then c). c may be NULL (all zero). */
 typedef struct {
     uint8_t n_out;
-    const uint16_t *ra;  /**< n_out + 1 row starts, A part */
-    const uint16_t *ca;
-    const float *va;
-    const uint16_t *rb;  /**< n_out + 1 row starts, B part */
-    const uint16_t *cb;
-    const float *vb;
+    const uint8_t *cnt;  /**< 2 n_out entry counts */
+    const uint8_t *ci;   /**< column of each entry (in a or b) */
+    const float *v;      /**< entries */
     const float *c;      /**< n_out constants or NULL */
 } empc_sparse_f32_t;
 

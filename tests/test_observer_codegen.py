@@ -64,7 +64,7 @@ def test_rendered_c_has_only_tables_and_glue(design):
     # every table is static const with a fixed-width or float type
     decls = re.findall(r"^static (\w+) (\w+) (\w+)\[", c, re.M)
     assert decls and all(q == "const" for q, _, _ in decls)
-    assert {t for _, t, _ in decls} <= {"int8_t", "uint8_t", "uint16_t", "q31_t", "q63_t", "float32_t",
+    assert {t for _, t, _ in decls} <= {"int8_t", "uint8_t", "q31_t", "q63_t", "float32_t",
                                         "empc_obs_mode_q31_t", "empc_obs_reset_q31_t",
                                         "empc_obs_mode_f32_t", "empc_obs_reset_f32_t"}
     assert len(re.findall(r"^static const empc_obs_(q31|f32)_table_t", c, re.M)) == 2

@@ -64,26 +64,25 @@ def _affine(prefix: str, op: AffineQ31, arrays: list) -> dict:
 
 
 def _sparse(prefix: str, A: np.ndarray, B: np.ndarray, c: np.ndarray, farrays: list) -> dict:
-    """Float32 sparse operator ``A a + B b + c`` (``empc_sparse_f32_t``): the entries of ``A``
-    and ``B`` that are not exactly zero in float32, row by row, columns ascending; ``c`` is
+    """Float32 sparse operator ``A a + B b + c`` (``empc_sparse_f32_t``): per row the entries of
+    ``A``, then of ``B``, that are not exactly zero in float32 (columns ascending); ``c`` is
     left out (NULL) when it is all zero."""
-    out = dict(n_out=int(np.shape(A)[0]))
-    for part, M in (("a", A), ("b", B)):
-        M32 = np.asarray(M, np.float64).astype(np.float32)
-        rp, ci, v = [0], [], []
-        for row in M32:
+    A32 = np.asarray(A, np.float64).astype(np.float32)
+    B32 = np.asarray(B, np.float64).astype(np.float32)
+    if A32.shape[1] > 255 or B32.shape[1] > 255:
+        raise ValueError(f"{prefix}: sparse operator with more than 255 columns per part")
+    cnt, ci, v = [], [], []
+    for ra, rb in zip(A32, B32):
+        for row in (ra, rb):
             nz = np.flatnonzero(row != 0)
+            cnt.append(int(nz.size))
             ci += [int(j) for j in nz]
             v += [float(row[j]) for j in nz]
-            rp.append(len(ci))
-        if M32.shape[1] > 65535 or len(ci) > 65535:
-            raise ValueError(f"{prefix}: sparse operator too large for uint16 indices")
-        farrays += [dict(ctype="uint16_t", name=f"{prefix}_r{part}", values=rp, fmt="u16"),
-                    dict(ctype="uint16_t", name=f"{prefix}_c{part}", values=ci, fmt="u16"),
-                    dict(ctype="float32_t", name=f"{prefix}_v{part}", values=v, fmt="f32")]
-        out.update({f"r{part}": f"{prefix}_r{part}", f"c{part}": f"{prefix}_c{part}", f"v{part}": f"{prefix}_v{part}"})
+    farrays += [dict(ctype="uint8_t", name=f"{prefix}_cnt", values=cnt, fmt="u8"),
+                dict(ctype="uint8_t", name=f"{prefix}_ci", values=ci, fmt="u8"),
+                dict(ctype="float32_t", name=f"{prefix}_v", values=v, fmt="f32")]
+    out = dict(n_out=int(A32.shape[0]), cnt=f"{prefix}_cnt", ci=f"{prefix}_ci", v=f"{prefix}_v", c="0")
     c32 = np.ravel(np.asarray(c, np.float64).astype(np.float32))
-    out["c"] = "0"
     if np.any(c32 != 0):
         out["c"] = f"{prefix}_c"
         farrays.append(dict(ctype="float32_t", name=f"{prefix}_c", values=[float(x) for x in c32], fmt="f32"))
@@ -148,7 +147,7 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
                    map=_sparse(f"{pre}_map_f32", rs.R, rs.R_e, rs.r, farrays),
                    offset=_sparse(f"{pre}_offset_f32", rs.E, rs.E_e, rs.s, farrays))
         fresets.append(fr_)
-    fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "u16": lambda v: f"{int(v)}u",
+    fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "u8": lambda v: f"{int(v)}u",
            "f32": c_float32}
     for a in arrays + farrays:
         vals = [fmt[a["fmt"]](v) for v in a["values"]] or ["0"]  # C forbids empty arrays
