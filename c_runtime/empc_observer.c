@@ -416,29 +416,28 @@ static void cm_f32(uint8_t n, const float *M, const float *a, uint8_t na, const 
     }
 }
 
-/* Sparse operator out_i = sum of row i's a-part entries v[k] a[ci[k]] (columns ascending),
- * then its b-part entries v[k] b[ci[k]], then + c_i: one sequential accumulator per row as in
- * the dense kernels, with the exact zeros of the matrix left out (as
- * empc.observer.reference._mv_sparse does). c may be NULL (all zero). */
+/* Sparse operator: out = 0, then out[row[k]] += v[k] a[col[k]] for the n_a entries of A,
+ * out[row[k]] += v[k] b[col[k]] for the n_b entries of B, out[crow[k]] += cv[k] for the
+ * nonzero constants. Entries are sorted by row, then column, A before B, so each row is the
+ * sequential sum ((0 + A_i.. a..) + B_i.. b..) + c_i of the dense rows with the exact zeros
+ * left out (as empc.observer.reference._mv_sparse). out must not alias a or b. */
 static void sp_f32(const empc_sparse_f32_t *op, const float *a, const float *b, float *out)
 {
-    const uint8_t *cnt = op->cnt;
-    const uint8_t *ci = op->ci;
+    const uint8_t *row = op->row;
+    const uint8_t *col = op->col;
     const float *v = op->v;
-    const float *c = op->c;
-    const uint8_t n = op->n_out;
-    uint8_t i;
-    for (i = 0u; i < n; ++i) {
-        float s = 0.0f;
-        uint8_t k;
-        for (k = cnt[0]; k != 0u; --k) {
-            s += *v++ * a[*ci++];
-        }
-        for (k = cnt[1]; k != 0u; --k) {
-            s += *v++ * b[*ci++];
-        }
-        cnt += 2;
-        out[i] = (c != 0) ? s + c[i] : s;
+    uint8_t k;
+    for (k = 0u; k < op->n_out; ++k) {
+        out[k] = 0.0f;
+    }
+    for (k = op->n_a; k != 0u; --k) {
+        out[*row++] += *v++ * a[*col++];
+    }
+    for (k = op->n_b; k != 0u; --k) {
+        out[*row++] += *v++ * b[*col++];
+    }
+    for (k = 0u; k < op->n_c; ++k) {
+        out[op->crow[k]] += op->cv[k];
     }
 }
 
@@ -455,15 +454,15 @@ static void segment_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t
            (m->c != 0) ? m->c + l1 * nx : m->c, out);
 }
 
-/* Reset r on [x; e] (x: the source mode's state): x+ = map [x; e] into xo (nt values), then
- * e += offset [x; e] (computed into off, ny values, before e changes). */
+/* Reset r on (x, e) (x: the source mode's state): one sparse operator for both maps,
+ * [x+; off] = [R Re; E Ee] [x; e] + [r; s] into xo (nt + ny values), then e += off. */
 static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
-                               float *xo, float *off)
+                               float *xo)
 {
     const empc_obs_reset_f32_t *rs = &t->resets[r];
+    const float *off = xo + t->modes[rs->target].nx;
     uint8_t j;
-    sp_f32(&rs->map, x, e, xo);
-    sp_f32(&rs->offset, x, e, off);
+    sp_f32(&rs->op, x, e, xo);
     for (j = 0u; j < t->ny; ++j) {
         e[j] += off[j];
     }
@@ -582,7 +581,7 @@ empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
         } else {
             segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
                         w1);
-            q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, w2 + t->nx_max);
+            q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2);
             src = w2;
         }
         pos = (uint8_t)(end + 1u);
@@ -612,7 +611,7 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
         return EMPC_STATUS_BAD_ARG;
     }
     nt = t->modes[rs->target].nx;
-    (void)apply_reset_f32(t, r, xhat, en, w2, w2 + t->nx_max);
+    (void)apply_reset_f32(t, r, xhat, en, w2);
     copy_f32(xhat, w2, nt);
     if (t->delay > 0u) {
         h->tag[t->delay - 1u] = (int8_t)r;
@@ -661,7 +660,8 @@ empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
             segment_f32(t, m, 1u, xc, ub, xp);
         } else {
             segment_f32(t, m, 1u, xc, ub, w1);
-            h->mode_delayed = apply_reset_f32(t, (uint8_t)h->tag[0], w1, e, xp, w2);
+            h->mode_delayed = apply_reset_f32(t, (uint8_t)h->tag[0], w1, e, w2);
+            copy_f32(xp, w2, t->modes[h->mode_delayed].nx);
         }
         n = (uint16_t)((uint16_t)(t->delay - 1u) * t->nu);
         for (j = 0u; j < n; ++j) {

@@ -143,16 +143,21 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /* ---------------------------------------------------------------- float32 */
 
-/** Sparse operator, float32: out = A a + B b + c (n_out rows, two input vectors). Row i has
- *  cnt[2i] entries of A, then cnt[2i+1] entries of B: values v, columns ci (ascending within
- *  each part), stored row after row. Only the exact zeros are left out; the accumulation
- *  order is that of the dense rows (A columns, B columns, then c). c may be NULL (all zero). */
+/** Sparse operator, float32: out = A a + B b + c (n_out rows, two input vectors), stored as
+ *  the n_a nonzero entries of A, then the n_b of B (each sorted by row, then column: values v,
+ *  rows row, columns col) and the n_c nonzero constants (rows crow, values cv). Each row is
+ *  accumulated in the order of the dense rows (A columns, B columns, then c) with the exact
+ *  zeros left out. */
 typedef struct {
     uint8_t n_out;
-    const uint8_t *cnt;  /**< 2 n_out entry counts */
-    const uint8_t *ci;   /**< column of each entry (in a or b) */
-    const float *v;      /**< entries */
-    const float *c;      /**< n_out constants or NULL */
+    uint8_t n_a;
+    uint8_t n_b;
+    uint8_t n_c;
+    const uint8_t *row;  /**< n_a + n_b output rows */
+    const uint8_t *col;  /**< n_a + n_b input columns (into a, then into b) */
+    const float *v;      /**< n_a + n_b entries */
+    const uint8_t *crow; /**< n_c rows with a constant */
+    const float *cv;     /**< n_c constants */
 } empc_sparse_f32_t;
 
 /** One mode, float32; dd = max(delay, 1); dense operators column-major (entry (i, j) at j*rows + i).
@@ -170,13 +175,12 @@ typedef struct {
     const float *L;        /**< gain, nx x ny */
 } empc_obs_mode_f32_t;
 
-/** One reset, float32, on (x, e) (nx_source and ny inputs): x+ = R x + Re e + r (map, nx_target
- *  rows), e+ = e + (E x + Ee e + s) (offset, ny rows). */
+/** One reset, float32, on (x, e) (nx_source and ny inputs): one sparse operator
+ *  [x+; off] = [R Re; E Ee][x; e] + [r; s] (nx_target + ny rows), then e+ = e + off. */
 typedef struct {
     uint8_t source;
     uint8_t target;
-    empc_sparse_f32_t map;
-    empc_sparse_f32_t offset;
+    empc_sparse_f32_t op;
 } empc_obs_reset_f32_t;
 
 /** Observer table, float32. */

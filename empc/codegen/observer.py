@@ -64,29 +64,32 @@ def _affine(prefix: str, op: AffineQ31, arrays: list) -> dict:
 
 
 def _sparse(prefix: str, A: np.ndarray, B: np.ndarray, c: np.ndarray, farrays: list) -> dict:
-    """Float32 sparse operator ``A a + B b + c`` (``empc_sparse_f32_t``): per row the entries of
-    ``A``, then of ``B``, that are not exactly zero in float32 (columns ascending); ``c`` is
-    left out (NULL) when it is all zero."""
+    """Float32 sparse operator ``A a + B b + c`` (``empc_sparse_f32_t``): the entries of ``A``,
+    then of ``B``, that are not exactly zero in float32, each sorted by row and column, and
+    the nonzero constants."""
     A32 = np.asarray(A, np.float64).astype(np.float32)
     B32 = np.asarray(B, np.float64).astype(np.float32)
-    if A32.shape[1] > 255 or B32.shape[1] > 255:
-        raise ValueError(f"{prefix}: sparse operator with more than 255 columns per part")
-    cnt, ci, v = [], [], []
-    for ra, rb in zip(A32, B32):
-        for row in (ra, rb):
-            nz = np.flatnonzero(row != 0)
-            cnt.append(int(nz.size))
-            ci += [int(j) for j in nz]
-            v += [float(row[j]) for j in nz]
-    farrays += [dict(ctype="uint8_t", name=f"{prefix}_cnt", values=cnt, fmt="u8"),
-                dict(ctype="uint8_t", name=f"{prefix}_ci", values=ci, fmt="u8"),
-                dict(ctype="float32_t", name=f"{prefix}_v", values=v, fmt="f32")]
-    out = dict(n_out=int(A32.shape[0]), cnt=f"{prefix}_cnt", ci=f"{prefix}_ci", v=f"{prefix}_v", c="0")
     c32 = np.ravel(np.asarray(c, np.float64).astype(np.float32))
-    if np.any(c32 != 0):
-        out["c"] = f"{prefix}_c"
-        farrays.append(dict(ctype="float32_t", name=f"{prefix}_c", values=[float(x) for x in c32], fmt="f32"))
-    return out
+    n = A32.shape[0]
+    if n > 255 or A32.shape[1] > 255 or B32.shape[1] > 255:
+        raise ValueError(f"{prefix}: sparse operator larger than 255 rows or columns per part")
+    row, col, v, cnt = [], [], [], []
+    for M in (A32, B32):
+        r_, c_ = np.nonzero(M)          # row-major order: by row, then column
+        row += [int(i) for i in r_]
+        col += [int(j) for j in c_]
+        v += [float(M[i, j]) for i, j in zip(r_, c_)]
+        cnt.append(int(r_.size))
+    crow = [int(i) for i in np.flatnonzero(c32 != 0)]
+    if max(cnt + [len(crow)]) > 255:
+        raise ValueError(f"{prefix}: more than 255 nonzero entries in one part")
+    farrays += [dict(ctype="uint8_t", name=f"{prefix}_row", values=row, fmt="u8"),
+                dict(ctype="uint8_t", name=f"{prefix}_col", values=col, fmt="u8"),
+                dict(ctype="float32_t", name=f"{prefix}_v", values=v, fmt="f32"),
+                dict(ctype="uint8_t", name=f"{prefix}_crow", values=crow, fmt="u8"),
+                dict(ctype="float32_t", name=f"{prefix}_cv", values=[float(c32[i]) for i in crow], fmt="f32")]
+    return dict(n_out=n, n_a=cnt[0], n_b=cnt[1], n_c=len(crow), row=f"{prefix}_row", col=f"{prefix}_col",
+                v=f"{prefix}_v", crow=f"{prefix}_crow", cv=f"{prefix}_cv")
 
 
 def _colmajor(M: np.ndarray) -> np.ndarray:
@@ -144,8 +147,8 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
                             map=_affine(f"{pre}_map", fr.map, arrays),
                             offset=_affine(f"{pre}_offset", fr.offset, arrays)))
         fr_ = dict(source=rs.source, target=rs.target, comment=rs.name,
-                   map=_sparse(f"{pre}_map_f32", rs.R, rs.R_e, rs.r, farrays),
-                   offset=_sparse(f"{pre}_offset_f32", rs.E, rs.E_e, rs.s, farrays))
+                   op=_sparse(f"{pre}_f32", np.vstack([rs.R, rs.E]), np.vstack([rs.R_e, rs.E_e]),
+                              np.concatenate([rs.r, rs.s]), farrays))
         fresets.append(fr_)
     fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "u8": lambda v: f"{int(v)}u",
            "f32": c_float32}
