@@ -6,12 +6,13 @@
 
 #include <float.h>
 
-/* memory layout: [xp | xc | ubuf | e | e_now | w1 | w2], w1: nx_max + ny, w2: nx_max + ny + nu.
+/* memory layout: [xp | xc | ubuf | e | e_now | w1 | w2 | xn], w1: nx_max + ny,
+ * w2: nx_max + ny + nu, xn: nx_max + ny (see empc_observer.h).
  * The float variant uses w1/w2 as scratch (yhat, innovations, [x; e] of a reset, its outputs,
  * the sanitised input); the fixed-point variant lays [yhat | nu | t1 | t2] (ny, ny, nx_max,
  * nx_max) over the same region. */
 typedef struct {
-    uint16_t xp, xc, ub, e, en, yh, nu, t1, t2, w1, w2, len;
+    uint16_t xp, xc, ub, e, en, yh, nu, t1, t2, w1, w2, xn, len;
 } obs_layout_t;
 
 static obs_layout_t obs_layout(uint8_t nx, uint8_t ny, uint8_t nu, uint8_t d)
@@ -24,7 +25,8 @@ static obs_layout_t obs_layout(uint8_t nx, uint8_t ny, uint8_t nu, uint8_t d)
     l.en = (uint16_t)(l.e + ny);
     l.w1 = (uint16_t)(l.en + ny);
     l.w2 = (uint16_t)(l.w1 + nx + ny);
-    l.len = (uint16_t)(l.w2 + nx + ny + nu);
+    l.xn = (uint16_t)(l.w2 + nx + ny + nu);
+    l.len = (uint16_t)(l.xn + nx + ny);
     l.yh = l.w1;
     l.nu = (uint16_t)(l.yh + ny);
     l.t1 = (uint16_t)(l.nu + ny);
@@ -92,6 +94,7 @@ empc_status_t empc_obs_init_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h
         h->tag[i] = -1;
     }
     h->status = EMPC_STATUS_OK;
+    h->cached = 0u;
     for (i = 0u; i < t->mem_len; ++i) {
         mem[i] = 0;
     }
@@ -488,6 +491,7 @@ empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
         h->tag[i] = -1;
     }
     h->status = EMPC_STATUS_OK;
+    h->cached = 0u;
     for (i = 0u; i < t->mem_len; ++i) {
         mem[i] = 0.0f;
     }
@@ -504,6 +508,7 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
     if (h->mode != h->mode_delayed) {
         return EMPC_STATUS_BAD_ARG;
     }
+    h->cached = 0u;
     if (x != 0) {
         copy_f32(mem + LY.xp, x, t->modes[h->mode].nx);
         copy_f32(mem + LY.xc, x, t->modes[h->mode].nx);
@@ -515,40 +520,73 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
     return EMPC_STATUS_OK;
 }
 
+/* Prediction over the delay from xc (mode h->mode_delayed): one operator per run of inputs
+ * without a reset tag, the tagged reset after each run (at most d runs; one when no tag is in
+ * the window); e_now starts as e. Leaves the current estimate in xhat. */
+static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem, float *xhat)
+{
+    const obs_layout_t LY = obs_layout(TQ_ARGS);
+    const float *ub = mem + LY.ub;
+    float *en = mem + LY.en;
+    float *w1 = mem + LY.w1;
+    float *w2 = mem + LY.w2;
+    const float *src = mem + LY.xc;
+    const uint8_t d = t->delay;
+    uint8_t q = h->mode_delayed;
+    uint8_t pos = 0u;
+    copy_f32(en, mem + LY.e, t->ny);
+    h->cached = 0u;
+    while (pos < d) {
+        uint8_t end = pos;
+        while ((uint8_t)(end + 1u) < d && h->tag[end] < 0) {
+            ++end;
+        }
+        if (h->tag[end] < 0) {
+            segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
+                        xhat);
+            return;
+        }
+        segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu, w1);
+        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2);
+        src = w2;
+        if (end == 0u) {
+            /* the delayed filter's next sample: Phi xc + Gamma u_{k-d} + gamma, then the reset
+             * tagged after u_{k-d} with e (= e_now before the first reset): input() copies it */
+            copy_f32(mem + LY.xn, w2, t->modes[q].nx);
+            copy_f32(mem + LY.xn + t->nx_max, en, t->ny);
+            h->cached = 1u;
+        }
+        pos = (uint8_t)(end + 1u);
+    }
+    copy_f32(xhat, src, t->modes[q].nx);
+}
+
 empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 const float *y, float *xhat)
 {
     const obs_layout_t LY = obs_layout(TQ_ARGS);
     float *xp = mem + LY.xp;
     float *xc = mem + LY.xc;
-    float *ub = mem + LY.ub;
-    float *e = mem + LY.e;
-    float *en = mem + LY.en;
+    const float *e = mem + LY.e;
     float *w1 = mem + LY.w1;
     float *w2 = mem + LY.w2;
     const empc_obs_mode_f32_t *m;
-    const float *src;
     empc_status_t st = EMPC_STATUS_OK;
     uint8_t j;
-    uint8_t q;
-    uint8_t nx;
-    uint8_t pos;
     uint8_t nvalid = 0u;
     if (!table_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
-    q = h->mode_delayed;
-    m = &t->modes[q];
-    nx = m->nx;
-    /* yhat = C xp + D u_{k-d} into w1, innovations into w2 */
-    /* yhat = C xp + D u_{k-d} (D left out when it is zero; with d = 0 it must be) */
-    cm_f32(t->ny, m->CD, xp, nx, ub, m->nd, 0, w1);
+    m = &t->modes[h->mode_delayed];
+    /* yhat = C xp + D u_{k-d} into w1 (D left out when it is zero; with d = 0 it must be) */
+    cm_f32(t->ny, m->CD, xp, m->nx, mem + LY.ub, m->nd, 0, w1);
     {
         const float *lo = t->y_lo;
         const float *hi = t->y_hi;
-        for (j = 0u; j < t->ny; ++j) {
+        const uint8_t ny = t->ny;
+        for (j = 0u; j < ny; ++j) {
             const float v = y[j];
-            /* the bounds are finite: NaN and +-Inf fail this test too */
+            /* innovations into w2; the bounds are finite: NaN and +-Inf fail this test too */
             if (v >= lo[j] && v <= hi[j]) {
                 w2[j] = (v - w1[j]) - e[j];
                 ++nvalid;
@@ -560,35 +598,11 @@ empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
     }
     if (nvalid == 0u) {
         st |= EMPC_STATUS_PREDICT_ONLY;
-        copy_f32(xc, xp, nx);
+        copy_f32(xc, xp, m->nx);
     } else {
-        cm_f32(nx, m->L, w2, t->ny, 0, 0u, xp, xc); /* xc = L nu + xp */
+        cm_f32(m->nx, m->L, w2, t->ny, 0, 0u, xp, xc); /* xc = L nu + xp */
     }
-    /* prediction over the delay: one operator per run of inputs without a reset tag, the
-     * tagged reset after each run (at most d runs; one with no tag in the window) */
-    copy_f32(en, e, t->ny);
-    src = xc;
-    pos = 0u;
-    while (pos < t->delay) {
-        uint8_t end = pos;
-        while ((uint8_t)(end + 1u) < t->delay && h->tag[end] < 0) {
-            ++end;
-        }
-        if (h->tag[end] < 0) {
-            segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
-                        xhat);
-            src = xhat;
-        } else {
-            segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
-                        w1);
-            q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2);
-            src = w2;
-        }
-        pos = (uint8_t)(end + 1u);
-    }
-    if (src != xhat) {
-        copy_f32(xhat, src, t->modes[q].nx);
-    }
+    predict_f32(t, h, mem, xhat);
     h->status = st;
     return st;
 }
@@ -658,6 +672,11 @@ empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     } else {
         if (h->tag[0] < 0) {
             segment_f32(t, m, 1u, xc, ub, xp);
+        } else if (h->cached != 0u) {
+            /* computed by the step (same operators on the same xc, u_{k-d} and e) */
+            h->mode_delayed = t->resets[(uint8_t)h->tag[0]].target;
+            copy_f32(xp, mem + LY.xn, t->modes[h->mode_delayed].nx);
+            copy_f32(e, mem + LY.xn + t->nx_max, t->ny);
         } else {
             segment_f32(t, m, 1u, xc, ub, w1);
             h->mode_delayed = apply_reset_f32(t, (uint8_t)h->tag[0], w1, e, w2);
@@ -675,6 +694,7 @@ empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
         }
         h->tag[t->delay - 1u] = -1;
     }
+    h->cached = 0u;
     h->status |= st;
     return st;
 }

@@ -23,8 +23,11 @@
  *
  * State: a caller-owned header (empc_obs_hdr_t) plus a caller-owned memory array of
  * table->mem_len elements (q31_t for the fixed-point variant, float for the float variant):
- *   [xp | xc | ubuf (d*nu) | e | e_now | w1 | w2]  (nx_max, nx_max, d*nu, ny, ny,
- *   nx_max + ny, nx_max + ny + nu; w1, w2 are scratch). e is the delayed filter's output
+ *   [xp | xc | ubuf (d*nu) | e | e_now | w1 | w2 | xn]  (nx_max, nx_max, d*nu, ny, ny,
+ *   nx_max + ny, nx_max + ny + nu, nx_max + ny; w1, w2 are scratch, xn holds [xp; e] of the
+ *   delayed filter's next sample when a step has already computed it: with a reset tagged
+ *   after the oldest buffered input, the prediction's first run is exactly that sample, and
+ *   input() then copies it instead of computing it again). e is the delayed filter's output
  *   offset, e_now the offset that belongs to the current estimate (empc_obs_off_now gives
  *   its position).
  * No malloc, no stdio, no globals; inputs are const; calls with an invalid index or a
@@ -45,6 +48,8 @@ typedef struct {
     uint8_t mode_delayed;             /**< mode of the delayed filter */
     int8_t tag[EMPC_OBS_MAX_DELAY];   /**< reset applied after buffered input j, -1: none */
     empc_status_t status;             /**< status of the last step (or-ed by reset/input) */
+    uint8_t cached;                   /**< float variant: the last step left the delayed
+                                           filter's next prior (tag[0] applied) in xn */
 } empc_obs_hdr_t;
 
 /* ---------------------------------------------------------------- fixed point (q31) */

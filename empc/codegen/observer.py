@@ -32,9 +32,9 @@ RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.
 
 
 def mem_len(design: ObserverDesign) -> int:
-    """Length of the runtime memory array (``empc_obs_mem_len``):
-    ``[xp | xc | ubuf | e | e_now | w1 | w2]`` = ``2 nx + d nu + 2 ny + (nx + ny) + (nx + ny + nu)``."""
-    return 4 * design.nx_max + (design.d + 1) * design.m + 4 * design.ny
+    """Length of the runtime memory array (``empc_obs_mem_len``): ``[xp | xc | ubuf | e | e_now |
+    w1 | w2 | xn]`` = ``2 nx + d nu + 2 ny + (nx + ny) + (nx + ny + nu) + (nx + ny)``."""
+    return 5 * design.nx_max + (design.d + 1) * design.m + 5 * design.ny
 
 
 def off_now(design: ObserverDesign) -> int:
