@@ -6,9 +6,13 @@
 
 #include <float.h>
 
-/* memory layout: [xp | xc | ubuf | e | e_now | yhat | nu | t1 | t2] */
+/* memory layout: [xp | xc | ubuf | e | e_now | w1 | w2 | xn], w1: nx_max + ny,
+ * w2: nx_max + ny + nu, xn: nx_max + ny (see empc_observer.h).
+ * The float variant uses w1/w2 as scratch (yhat, innovations, [x; e] of a reset, its outputs,
+ * the sanitised input); the fixed-point variant lays [yhat | nu | t1 | t2] (ny, ny, nx_max,
+ * nx_max) over the same region. */
 typedef struct {
-    uint16_t xp, xc, ub, e, en, yh, nu, t1, t2, len;
+    uint16_t xp, xc, ub, e, en, yh, nu, t1, t2, w1, w2, xn, len;
 } obs_layout_t;
 
 static obs_layout_t obs_layout(uint8_t nx, uint8_t ny, uint8_t nu, uint8_t d)
@@ -19,11 +23,14 @@ static obs_layout_t obs_layout(uint8_t nx, uint8_t ny, uint8_t nu, uint8_t d)
     l.ub = (uint16_t)(2u * nx);
     l.e = (uint16_t)(l.ub + (uint16_t)d * nu);
     l.en = (uint16_t)(l.e + ny);
-    l.yh = (uint16_t)(l.en + ny);
+    l.w1 = (uint16_t)(l.en + ny);
+    l.w2 = (uint16_t)(l.w1 + nx + ny);
+    l.xn = (uint16_t)(l.w2 + nx + ny + nu);
+    l.len = (uint16_t)(l.xn + nx + ny);
+    l.yh = l.w1;
     l.nu = (uint16_t)(l.yh + ny);
     l.t1 = (uint16_t)(l.nu + ny);
     l.t2 = (uint16_t)(l.t1 + nx);
-    l.len = (uint16_t)(l.t2 + nx);
     return l;
 }
 
@@ -48,7 +55,8 @@ static int hdr_ok(uint8_t n_modes, uint8_t n_resets, uint8_t delay, uint16_t mem
         return 0;
     }
     for (j = 0u; j < delay; ++j) {
-        if (h->tag[j] < -1 || (h->tag[j] >= 0 && (uint8_t)h->tag[j] >= n_resets)) {
+        /* -1 -> 0 (none), 0 .. n_resets-1 -> 1 .. n_resets; anything else is larger */
+        if ((uint8_t)((uint8_t)h->tag[j] + 1u) > n_resets) {
             return 0;
         }
     }
@@ -86,6 +94,7 @@ empc_status_t empc_obs_init_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h
         h->tag[i] = -1;
     }
     h->status = EMPC_STATUS_OK;
+    h->cached = 0u;
     for (i = 0u; i < t->mem_len; ++i) {
         mem[i] = 0;
     }
@@ -276,9 +285,22 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /* ================================================================ float32 */
 
+/* hdr_ok for the float table, written out so that it compiles to a few compares */
 static int table_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
 {
-    return hdr_ok(t->n_modes, t->n_resets, t->delay, t->mem_len, empc_obs_mem_len(TQ_ARGS), h);
+    const uint8_t d = t->delay;
+    const uint8_t nr = t->n_resets;
+    uint8_t j;
+    if (d > EMPC_OBS_MAX_DELAY || t->mem_len < empc_obs_mem_len(TQ_ARGS) ||
+        h->mode >= t->n_modes || h->mode_delayed >= t->n_modes) {
+        return 0;
+    }
+    for (j = 0u; j < d; ++j) {
+        if ((uint8_t)((uint8_t)h->tag[j] + 1u) > nr) { /* see hdr_ok */
+            return 0;
+        }
+    }
+    return 1;
 }
 
 static void copy_f32(float *dst, const float *src, uint16_t n)
@@ -289,27 +311,165 @@ static void copy_f32(float *dst, const float *src, uint16_t n)
     }
 }
 
-/* out = A a + B b + c (A: n x na, B: n x nb; B, c may be NULL). out must not alias a, b. */
-static void matvec_f32(uint8_t n, const float *A, const float *a, uint8_t na, const float *B,
-                       const float *b, uint8_t nb, const float *c, float *out)
-{
-    uint8_t i;
-    uint8_t j;
-    for (i = 0u; i < n; ++i) {
-        float acc = 0.0f;
-        for (j = 0u; j < na; ++j) {
-            acc += A[(uint16_t)i * na + j] * a[j];
-        }
-        if (B != 0) {
-            for (j = 0u; j < nb; ++j) {
-                acc += B[(uint16_t)i * nb + j] * b[j];
-            }
-        }
-        if (c != 0) {
-            acc += c[i];
-        }
-        out[i] = acc;
+/*
+ * Dense operators are stored column-major: entry (i, j) of an n-row operator at M[j * n + i],
+ * the columns of the a part first, then those of the b part. Every output row i is ONE
+ * sequential float accumulator,
+ *   acc = +0; acc += M_i0 a_0; ...; acc += M_i(na-1) a_(na-1); acc += M_i(na) b_0; ...; acc += c_i,
+ * one rounding per product and per sum in exactly this order (that of
+ * empc.observer.reference._mv). A kernel carries K <= 8 rows at once (each a_j, b_j is
+ * loaded once, the column's K entries are adjacent; one kernel per K, so no row is padded)
+ * but never reassociates a row's sum: the result is bit-identical to a plain row loop.
+ */
+#define EMPC_CM_MAC(K, xv)                                                                  \
+    do {                                                                                    \
+        const float x_ = (xv);                                                              \
+        s0 += p[0] * x_;                                                                    \
+        if ((K) > 1) { s1 += p[1] * x_; }                                                   \
+        if ((K) > 2) { s2 += p[2] * x_; }                                                   \
+        if ((K) > 3) { s3 += p[3] * x_; }                                                   \
+        if ((K) > 4) { s4 += p[4] * x_; }                                                   \
+        if ((K) > 5) { s5 += p[5] * x_; }                                                   \
+        if ((K) > 6) { s6 += p[6] * x_; }                                                   \
+        if ((K) > 7) { s7 += p[7] * x_; }                                                   \
+        p += ld;                                                                            \
+    } while (0)
+
+#define EMPC_CM_STORE(K, k, sk)                                                             \
+    do {                                                                                    \
+        if ((K) > (k)) {                                                                    \
+            out[k] = (c != 0) ? (sk) + c[k] : (sk);                                         \
+        }                                                                                   \
+    } while (0)
+
+/* rows 0 .. K-1 of a block (M, c, out already offset to the block's first row; ld = the
+ * operator's row count, the column stride) */
+#define EMPC_CM_KERNEL(NAME, K)                                                             \
+    static void NAME(const float *M, uint8_t ld, const float *a, uint8_t na, const float *b, \
+                     uint8_t nb, const float *c, float *out)                                \
+    {                                                                                       \
+        const float *p = M;                                                                 \
+        float s0 = 0.0f;                                                                    \
+        float s1 = 0.0f;                                                                    \
+        float s2 = 0.0f;                                                                    \
+        float s3 = 0.0f;                                                                    \
+        float s4 = 0.0f;                                                                    \
+        float s5 = 0.0f;                                                                    \
+        float s6 = 0.0f;                                                                    \
+        float s7 = 0.0f;                                                                    \
+        uint8_t j;                                                                          \
+        for (j = 0u; j < na; ++j) {                                                         \
+            EMPC_CM_MAC(K, a[j]);                                                           \
+        }                                                                                   \
+        for (j = 0u; j < nb; ++j) {                                                         \
+            EMPC_CM_MAC(K, b[j]);                                                           \
+        }                                                                                   \
+        EMPC_CM_STORE(K, 0, s0);                                                            \
+        EMPC_CM_STORE(K, 1, s1);                                                            \
+        EMPC_CM_STORE(K, 2, s2);                                                            \
+        EMPC_CM_STORE(K, 3, s3);                                                            \
+        EMPC_CM_STORE(K, 4, s4);                                                            \
+        EMPC_CM_STORE(K, 5, s5);                                                            \
+        EMPC_CM_STORE(K, 6, s6);                                                            \
+        EMPC_CM_STORE(K, 7, s7);                                                            \
     }
+
+EMPC_CM_KERNEL(cm_rows1, 1)
+EMPC_CM_KERNEL(cm_rows2, 2)
+EMPC_CM_KERNEL(cm_rows3, 3)
+EMPC_CM_KERNEL(cm_rows4, 4)
+EMPC_CM_KERNEL(cm_rows5, 5)
+EMPC_CM_KERNEL(cm_rows6, 6)
+EMPC_CM_KERNEL(cm_rows7, 7)
+EMPC_CM_KERNEL(cm_rows8, 8)
+
+/* out (n rows) = M [a; b] + c, M column-major (n rows); c (n entries) may be NULL, b unused
+ * when nb = 0. out must not alias a, b or M (it may be c). */
+static void cm_f32(uint8_t n, const float *M, const float *a, uint8_t na, const float *b,
+                   uint8_t nb, const float *c, float *out)
+{
+    uint8_t i = 0u;
+    for (; (uint8_t)(n - i) >= 8u; i = (uint8_t)(i + 8u)) {
+        cm_rows8(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+    }
+    switch ((uint8_t)(n - i)) {
+    case 7u:
+        cm_rows7(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 6u:
+        cm_rows6(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 5u:
+        cm_rows5(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 4u:
+        cm_rows4(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 3u:
+        cm_rows3(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 2u:
+        cm_rows2(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    case 1u:
+        cm_rows1(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        break;
+    default:
+        break;
+    }
+}
+
+/* Sparse operator: out = 0, then out[row[k]] += v[k] a[col[k]] for the n_a entries of A,
+ * out[row[k]] += v[k] b[col[k]] for the n_b entries of B, out[crow[k]] += cv[k] for the
+ * nonzero constants. Entries are sorted by row, then column, A before B, so each row is the
+ * sequential sum ((0 + A_i.. a..) + B_i.. b..) + c_i of the dense rows with the exact zeros
+ * left out (as empc.observer.reference._mv_sparse). out must not alias a or b. */
+static void sp_f32(const empc_sparse_f32_t *op, const float *a, const float *b, float *out)
+{
+    const uint8_t *row = op->row;
+    const uint8_t *col = op->col;
+    const float *v = op->v;
+    uint8_t k;
+    for (k = 0u; k < op->n_out; ++k) {
+        out[k] = 0.0f;
+    }
+    for (k = op->n_a; k != 0u; --k) {
+        out[*row++] += *v++ * a[*col++];
+    }
+    for (k = op->n_b; k != 0u; --k) {
+        out[*row++] += *v++ * b[*col++];
+    }
+    for (k = 0u; k < op->n_c; ++k) {
+        out[op->crow[k]] += op->cv[k];
+    }
+}
+
+/* x_out = Phi^L x + sum_{i<L} Phi^(L-1-i) (Gamma u_i + gamma) of mode m, as the one operator
+ * [P_L W_L] [x; u_0; ...; u_(L-1)] + c_L (column-major, see empc_obs_mode_f32_t). 1 <= L <= dd. */
+static void segment_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t *m, uint8_t len,
+                        const float *x, const float *u, float *out)
+{
+    const uint8_t nx = m->nx;
+    /* operator L starts after those of 1 .. L-1: sum_{l<L} nx (nx + l nu) floats */
+    const uint32_t l1 = (uint32_t)len - 1u;
+    const uint32_t off = (uint32_t)nx * (l1 * nx + (l1 * len / 2u) * t->nu);
+    cm_f32(nx, m->M + off, x, nx, u, (uint8_t)(len * t->nu),
+           (m->c != 0) ? m->c + l1 * nx : m->c, out);
+}
+
+/* Reset r on (x, e) (x: the source mode's state): one sparse operator for both maps,
+ * [x+; off] = [R Re; E Ee] [x; e] + [r; s] into xo (nt + ny values), then e += off. */
+static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
+                               float *xo)
+{
+    const empc_obs_reset_f32_t *rs = &t->resets[r];
+    const float *off = xo + t->modes[rs->target].nx;
+    uint8_t j;
+    sp_f32(&rs->op, x, e, xo);
+    for (j = 0u; j < t->ny; ++j) {
+        e[j] += off[j];
+    }
+    return rs->target;
 }
 
 static int is_finite_f32(float v)
@@ -331,6 +491,7 @@ empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
         h->tag[i] = -1;
     }
     h->status = EMPC_STATUS_OK;
+    h->cached = 0u;
     for (i = 0u; i < t->mem_len; ++i) {
         mem[i] = 0.0f;
     }
@@ -347,6 +508,7 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
     if (h->mode != h->mode_delayed) {
         return EMPC_STATUS_BAD_ARG;
     }
+    h->cached = 0u;
     if (x != 0) {
         copy_f32(mem + LY.xp, x, t->modes[h->mode].nx);
         copy_f32(mem + LY.xc, x, t->modes[h->mode].nx);
@@ -358,24 +520,45 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
     return EMPC_STATUS_OK;
 }
 
-static uint8_t advance_f32(const empc_obs_f32_table_t *t, uint8_t q, const float *x,
-                           const float *u, int8_t tag, float *out, float *tmp, float *e, float *off)
+/* Prediction over the delay from xc (mode h->mode_delayed): one operator per run of inputs
+ * without a reset tag, the tagged reset after each run (at most d runs; one when no tag is in
+ * the window); e_now starts as e. Leaves the current estimate in xhat. */
+static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem, float *xhat)
 {
-    const empc_obs_mode_f32_t *m = &t->modes[q];
-    const empc_obs_reset_f32_t *r;
-    uint8_t j;
-    if (tag < 0) {
-        matvec_f32(m->nx, m->Phi, x, m->nx, m->Gamma, u, t->nu, m->gamma, out);
-        return q;
+    const obs_layout_t LY = obs_layout(TQ_ARGS);
+    const float *ub = mem + LY.ub;
+    float *en = mem + LY.en;
+    float *w1 = mem + LY.w1;
+    float *w2 = mem + LY.w2;
+    const float *src = mem + LY.xc;
+    const uint8_t d = t->delay;
+    uint8_t q = h->mode_delayed;
+    uint8_t pos = 0u;
+    copy_f32(en, mem + LY.e, t->ny);
+    h->cached = 0u;
+    while (pos < d) {
+        uint8_t end = pos;
+        while ((uint8_t)(end + 1u) < d && h->tag[end] < 0) {
+            ++end;
+        }
+        if (h->tag[end] < 0) {
+            segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
+                        xhat);
+            return;
+        }
+        segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu, w1);
+        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2);
+        src = w2;
+        if (end == 0u) {
+            /* the delayed filter's next sample: Phi xc + Gamma u_{k-d} + gamma, then the reset
+             * tagged after u_{k-d} with e (= e_now before the first reset): input() copies it */
+            copy_f32(mem + LY.xn, w2, t->modes[q].nx);
+            copy_f32(mem + LY.xn + t->nx_max, en, t->ny);
+            h->cached = 1u;
+        }
+        pos = (uint8_t)(end + 1u);
     }
-    matvec_f32(m->nx, m->Phi, x, m->nx, m->Gamma, u, t->nu, m->gamma, tmp);
-    r = &t->resets[(uint8_t)tag];
-    matvec_f32(t->modes[r->target].nx, r->R, tmp, m->nx, r->Re, e, t->ny, r->r, out);
-    matvec_f32(t->ny, r->E, tmp, m->nx, r->Ee, e, t->ny, r->s, off);
-    for (j = 0u; j < t->ny; ++j) {
-        e[j] += off[j];
-    }
-    return r->target;
+    copy_f32(xhat, src, t->modes[q].nx);
 }
 
 empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
@@ -384,60 +567,42 @@ empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
     const obs_layout_t LY = obs_layout(TQ_ARGS);
     float *xp = mem + LY.xp;
     float *xc = mem + LY.xc;
-    float *ub = mem + LY.ub;
-    float *e = mem + LY.e;
-    float *en = mem + LY.en;
-    float *yh = mem + LY.yh;
-    float *nu = mem + LY.nu;
-    float *t1 = mem + LY.t1;
-    float *t2 = mem + LY.t2;
+    const float *e = mem + LY.e;
+    float *w1 = mem + LY.w1;
+    float *w2 = mem + LY.w2;
     const empc_obs_mode_f32_t *m;
     empc_status_t st = EMPC_STATUS_OK;
     uint8_t j;
-    uint8_t q;
     uint8_t nvalid = 0u;
-    float *cur;
-    float *nxt;
     if (!table_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
     m = &t->modes[h->mode_delayed];
-    matvec_f32(t->ny, m->C, xp, m->nx, m->D, ub, t->delay > 0u ? t->nu : 0u, 0, yh);
-    for (j = 0u; j < t->ny; ++j) {
-        float v = y[j];
-        if (!is_finite_f32(v)) {
-            nu[j] = 0.0f;
-            st |= EMPC_STATUS_MEAS_NAN;
-        } else if (!(v >= t->y_lo[j] && v <= t->y_hi[j])) {
-            nu[j] = 0.0f;
-            st |= EMPC_STATUS_MEAS_RANGE;
-        } else {
-            nu[j] = (v - yh[j]) - e[j];
-            ++nvalid;
+    /* yhat = C xp + D u_{k-d} into w1 (D left out when it is zero; with d = 0 it must be) */
+    cm_f32(t->ny, m->CD, xp, m->nx, mem + LY.ub, m->nd, 0, w1);
+    {
+        const float *lo = t->y_lo;
+        const float *hi = t->y_hi;
+        const uint8_t ny = t->ny;
+        for (j = 0u; j < ny; ++j) {
+            const float v = y[j];
+            /* innovations into w2; the bounds are finite: NaN and +-Inf fail this test too */
+            if (v >= lo[j] && v <= hi[j]) {
+                w2[j] = (v - w1[j]) - e[j];
+                ++nvalid;
+            } else {
+                w2[j] = 0.0f;
+                st |= is_finite_f32(v) ? EMPC_STATUS_MEAS_RANGE : EMPC_STATUS_MEAS_NAN;
+            }
         }
     }
     if (nvalid == 0u) {
         st |= EMPC_STATUS_PREDICT_ONLY;
         copy_f32(xc, xp, m->nx);
     } else {
-        matvec_f32(m->nx, m->L, nu, t->ny, 0, 0, 0u, 0, t1);
-        for (j = 0u; j < m->nx; ++j) {
-            xc[j] = xp[j] + t1[j];
-        }
+        cm_f32(m->nx, m->L, w2, t->ny, 0, 0u, xp, xc); /* xc = L nu + xp */
     }
-    copy_f32(en, e, t->ny);
-    copy_f32(t1, xc, m->nx);
-    cur = t1;
-    nxt = t2;
-    q = h->mode_delayed;
-    for (j = 0u; j < t->delay; ++j) {
-        float *sw;
-        q = advance_f32(t, q, cur, ub + (uint16_t)j * t->nu, h->tag[j], nxt, xhat, en, yh);
-        sw = cur;
-        cur = nxt;
-        nxt = sw;
-    }
-    copy_f32(xhat, cur, t->modes[q].nx);
+    predict_f32(t, h, mem, xhat);
     h->status = st;
     return st;
 }
@@ -449,12 +614,9 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     float *xc = mem + LY.xc;
     float *e = mem + LY.e;
     float *en = mem + LY.en;
-    float *yh = mem + LY.yh;
-    float *t1 = mem + LY.t1;
+    float *w2 = mem + LY.w2;
     const empc_obs_reset_f32_t *rs;
-    uint8_t ns;
     uint8_t nt;
-    uint8_t j;
     if (!table_f32_ok(t, h) || r >= t->n_resets) {
         return EMPC_STATUS_BAD_ARG;
     }
@@ -462,19 +624,14 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     if (rs->source != h->mode || (t->delay > 0u && h->tag[t->delay - 1u] >= 0)) {
         return EMPC_STATUS_BAD_ARG;
     }
-    ns = t->modes[rs->source].nx;
     nt = t->modes[rs->target].nx;
-    matvec_f32(nt, rs->R, xhat, ns, rs->Re, en, t->ny, rs->r, t1);
-    matvec_f32(t->ny, rs->E, xhat, ns, rs->Ee, en, t->ny, rs->s, yh);
-    for (j = 0u; j < t->ny; ++j) {
-        en[j] += yh[j];
-    }
-    copy_f32(xhat, t1, nt);
+    (void)apply_reset_f32(t, r, xhat, en, w2);
+    copy_f32(xhat, w2, nt);
     if (t->delay > 0u) {
         h->tag[t->delay - 1u] = (int8_t)r;
     } else {
         copy_f32(e, en, t->ny);
-        copy_f32(xc, t1, nt);
+        copy_f32(xc, w2, nt);
         h->mode_delayed = rs->target;
     }
     h->mode = rs->target;
@@ -489,40 +646,55 @@ empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
     float *xc = mem + LY.xc;
     float *ub = mem + LY.ub;
     float *e = mem + LY.e;
-    float *yh = mem + LY.yh;
-    float *t1 = mem + LY.t1;
-    float *t2 = mem + LY.t2;
+    float *w1 = mem + LY.w1;
+    float *w2 = mem + LY.w2;
+    float *us = w2 + t->nx_max + t->ny; /* the sanitised input (nu values) */
+    const empc_obs_mode_f32_t *m;
     empc_status_t st = EMPC_STATUS_OK;
     uint16_t j;
     uint16_t n;
     if (!table_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
-    /* a non-finite input is recorded as 0 (t2 holds the sanitised copy) */
+    /* a non-finite input is recorded as 0 */
     for (j = 0u; j < t->nu; ++j) {
         if (is_finite_f32(u[j])) {
-            t2[j] = u[j];
+            us[j] = u[j];
         } else {
-            t2[j] = 0.0f;
+            us[j] = 0.0f;
             st |= EMPC_STATUS_BAD_ARG;
         }
     }
+    m = &t->modes[h->mode_delayed];
+    /* the delayed filter: xp = Phi xc + Gamma u_{k-d} + gamma (the one-step operator) */
     if (t->delay == 0u) {
-        h->mode_delayed = advance_f32(t, h->mode_delayed, xc, t2, -1, xp, t1, e, yh);
+        segment_f32(t, m, 1u, xc, us, xp);
     } else {
-        h->mode_delayed = advance_f32(t, h->mode_delayed, xc, ub, h->tag[0], xp, t1, e, yh);
+        if (h->tag[0] < 0) {
+            segment_f32(t, m, 1u, xc, ub, xp);
+        } else if (h->cached != 0u) {
+            /* computed by the step (same operators on the same xc, u_{k-d} and e) */
+            h->mode_delayed = t->resets[(uint8_t)h->tag[0]].target;
+            copy_f32(xp, mem + LY.xn, t->modes[h->mode_delayed].nx);
+            copy_f32(e, mem + LY.xn + t->nx_max, t->ny);
+        } else {
+            segment_f32(t, m, 1u, xc, ub, w1);
+            h->mode_delayed = apply_reset_f32(t, (uint8_t)h->tag[0], w1, e, w2);
+            copy_f32(xp, w2, t->modes[h->mode_delayed].nx);
+        }
         n = (uint16_t)((uint16_t)(t->delay - 1u) * t->nu);
         for (j = 0u; j < n; ++j) {
             ub[j] = ub[j + t->nu];
         }
         for (j = 0u; j < t->nu; ++j) {
-            ub[n + j] = t2[j];
+            ub[n + j] = us[j];
         }
         for (j = 0u; j + 1u < t->delay; ++j) {
             h->tag[j] = h->tag[j + 1u];
         }
         h->tag[t->delay - 1u] = -1;
     }
+    h->cached = 0u;
     h->status |= st;
     return st;
 }

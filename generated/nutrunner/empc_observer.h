@@ -10,6 +10,10 @@
  *     nu = y - C xp - D u_{k-d} - e, and the current estimate is predicted over the delay
  *     with the d buffered inputs: xhat = Phi^d xc + sum_j Phi^(d-1-j) (Gamma u_{k-d+j} + gamma),
  *     applying any reset tagged on the way. xhat has the current mode's nx entries.
+ *     Float variant: each run of buffered inputs without a tag (length L) is one precomputed
+ *     operator P_L x + W_L u + c_L (see empc_obs_mode_f32_t), then the tagged reset: a
+ *     window without a tag costs one nx x nx matvec, one with a tag two plus the (sparse)
+ *     reset. The fixed-point variant advances one sample at a time.
  *  2. optionally reset(r, xhat): mode switch x+ = R x + Re e + r, e+ = e + E x + Ee e + s
  *     (x, e the pre-switch estimate and offset), applied to
  *     xhat now and (through a tag on the newest buffered input) to the delayed filter d
@@ -19,9 +23,13 @@
  *
  * State: a caller-owned header (empc_obs_hdr_t) plus a caller-owned memory array of
  * table->mem_len elements (q31_t for the fixed-point variant, float for the float variant):
- *   [xp | xc | ubuf (d*nu) | e | e_now | yhat | nu | t1 | t2]  (nx_max, nx_max, d*nu,
- *   ny, ny, ny, ny, nx_max, nx_max). e is the delayed filter's output offset, e_now the
- *   offset that belongs to the current estimate (EMPC_OBS_OFF_NOW gives its position).
+ *   [xp | xc | ubuf (d*nu) | e | e_now | w1 | w2 | xn]  (nx_max, nx_max, d*nu, ny, ny,
+ *   nx_max + ny, nx_max + ny + nu, nx_max + ny; w1, w2 are scratch, xn holds [xp; e] of the
+ *   delayed filter's next sample when a step has already computed it: with a reset tagged
+ *   after the oldest buffered input, the prediction's first run is exactly that sample, and
+ *   input() then copies it instead of computing it again). e is the delayed filter's output
+ *   offset, e_now the offset that belongs to the current estimate (empc_obs_off_now gives
+ *   its position).
  * No malloc, no stdio, no globals; inputs are const; calls with an invalid index or a
  * corrupted header return EMPC_STATUS_BAD_ARG and change nothing.
  */
@@ -40,6 +48,8 @@ typedef struct {
     uint8_t mode_delayed;             /**< mode of the delayed filter */
     int8_t tag[EMPC_OBS_MAX_DELAY];   /**< reset applied after buffered input j, -1: none */
     empc_status_t status;             /**< status of the last step (or-ed by reset/input) */
+    uint8_t cached;                   /**< float variant: the last step left the delayed
+                                           filter's next prior (tag[0] applied) in xn */
 } empc_obs_hdr_t;
 
 /* ---------------------------------------------------------------- fixed point (q31) */
@@ -138,27 +148,44 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /* ---------------------------------------------------------------- float32 */
 
-/** One mode, float32, row-major matrices. */
+/** Sparse operator, float32: out = A a + B b + c (n_out rows, two input vectors), stored as
+ *  the n_a nonzero entries of A, then the n_b of B (each sorted by row, then column: values v,
+ *  rows row, columns col) and the n_c nonzero constants (rows crow, values cv). Each row is
+ *  accumulated in the order of the dense rows (A columns, B columns, then c) with the exact
+ *  zeros left out. */
+typedef struct {
+    uint8_t n_out;
+    uint8_t n_a;
+    uint8_t n_b;
+    uint8_t n_c;
+    const uint8_t *row;  /**< n_a + n_b output rows */
+    const uint8_t *col;  /**< n_a + n_b input columns (into a, then into b) */
+    const float *v;      /**< n_a + n_b entries */
+    const uint8_t *crow; /**< n_c rows with a constant */
+    const float *cv;     /**< n_c constants */
+} empc_sparse_f32_t;
+
+/** One mode, float32; dd = max(delay, 1); dense operators column-major (entry (i, j) at j*rows + i).
+ *  Delay operators (computed in float64, rounded once): for 1 <= L <= dd,
+ *  P_L = Phi^L, W_L = [Phi^(L-1) Gamma ... Phi Gamma  Gamma], c_L = sum_{i<L} Phi^i gamma, so
+ *  that L samples of the model are the one operator x_L = [P_L W_L][x_0; u_0; ...; u_(L-1)] + c_L.
+ *  M holds [P_1 W_1], ..., [P_dd W_dd] one after the other (nx (nx + L nu) floats each).
+ *  [P_1 W_1] and c_1 are [Phi Gamma] and gamma. */
 typedef struct {
     uint8_t nx;
-    const float *Phi;    /**< nx x nx */
-    const float *Gamma;  /**< nx x nu */
-    const float *gamma;  /**< nx */
-    const float *C;      /**< ny x nx */
-    const float *D;      /**< ny x nu */
-    const float *L;      /**< nx x ny */
+    const float *M;        /**< delay operators, column-major */
+    const float *c;        /**< dd x nx: c_1 ... c_dd, or NULL when gamma = 0 */
+    const float *CD;       /**< yhat = [C D][x; u], ny x (nx + nd) */
+    uint8_t nd;            /**< D columns stored: nu, or 0 when D = 0 */
+    const float *L;        /**< gain, nx x ny */
 } empc_obs_mode_f32_t;
 
-/** One reset, float32: x+ = R x + Re e + r, e+ = e + E x + Ee e + s. */
+/** One reset, float32, on (x, e) (nx_source and ny inputs): one sparse operator
+ *  [x+; off] = [R Re; E Ee][x; e] + [r; s] (nx_target + ny rows), then e+ = e + off. */
 typedef struct {
     uint8_t source;
     uint8_t target;
-    const float *R;      /**< nx_target x nx_source */
-    const float *Re;     /**< nx_target x ny */
-    const float *r;      /**< nx_target */
-    const float *E;      /**< ny x nx_source */
-    const float *Ee;     /**< ny x ny */
-    const float *s;      /**< ny */
+    empc_sparse_f32_t op;
 } empc_obs_reset_f32_t;
 
 /** Observer table, float32. */

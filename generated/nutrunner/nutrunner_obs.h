@@ -17,7 +17,7 @@
 #define NUTRUNNER_OBS_DELAY 4
 #define NUTRUNNER_OBS_N_MODES 4
 #define NUTRUNNER_OBS_N_RESETS 3
-#define NUTRUNNER_OBS_MEM_LEN 52
+#define NUTRUNNER_OBS_MEM_LEN 65
 
 /** Mode indices (state count in the comment). */
 enum {
