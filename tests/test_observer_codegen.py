@@ -65,7 +65,7 @@ def test_rendered_c_has_only_tables_and_glue(design):
     decls = re.findall(r"^static (\w+) (\w+) (\w+)\[", c, re.M)
     assert decls and all(q == "const" for q, _, _ in decls)
     assert {t for _, t, _ in decls} <= {"int8_t", "uint8_t", "q31_t", "q63_t", "float32_t",
-                                        "empc_obs_mode_q31_t", "empc_obs_reset_q31_t",
+                                        "empc_affine_q31_t", "empc_obs_mode_q31_t", "empc_obs_reset_q31_t",
                                         "empc_obs_mode_f32_t", "empc_obs_reset_f32_t"}
     assert len(re.findall(r"^static const empc_obs_(q31|f32)_table_t", c, re.M)) == 2
     assert not re.search(r"\b(malloc|printf|stdio)\b", c + h)

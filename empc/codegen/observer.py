@@ -118,7 +118,9 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         qmodes.append(dict(nx=md.n, x_exp=f"{pre}_x_exp", comment=md.name,
                            out=_affine(f"{pre}_out", fm.out, arrays),
                            gain=_affine(f"{pre}_gain", fm.gain, arrays),
-                           step=_affine(f"{pre}_step", fm.step, arrays)))
+                           step=_affine(f"{pre}_step", fm.step, arrays),
+                           pred_name=f"{pre}_pred",
+                           pred=[_affine(f"{pre}_pred{L + 1}", op, arrays) for L, op in enumerate(fm.pred)]))
         fm_ = dict(nx=md.n, comment=md.name)
         Pw, Ww, cw = delay_operators(md, design.d)
         dd, m = Pw.shape[0], design.m

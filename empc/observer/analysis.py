@@ -24,7 +24,9 @@ bound :math:`|\\eta_k| \\le w = |I-LC|\\,w^p + w^c`, where
 Hence :math:`|\\varepsilon^c_k| \\le S w + G|\\varepsilon^c_0|` with the :math:`\\ell_1` impulse
 response :math:`S = \\sum_{k\\ge 0}|A_e^k|` and :math:`G = \\max_k |A_e^k|` (element-wise,
 summed until the terms fall below :math:`10^{-13}`). The current estimate adds the delay
-prediction: :math:`|\\hat\\varepsilon| \\le |\\Phi^d|\\,|\\varepsilon^c| + \\sum_{j<d}|\\Phi^j| w^p`.
+prediction, one quantised operator per run (``FixedMode.pred``):
+:math:`|\\hat\\varepsilon| \\le |\\Phi^d|\\,|\\varepsilon^c| + w^{(d)}` with
+:math:`w^{(L)} = |\\Delta P_L| r_x + |W_{L,q}|\\tfrac12\\mathrm{lsb}_u + |\\Delta W_L| r_u + |\\Delta c_L| + \\tfrac12\\mathrm{lsb}_x`.
 A reset turns a source error :math:`\\varepsilon` into a state error :math:`R\\varepsilon` and an
 offset error :math:`E\\varepsilon` together; in the entered mode the state error is then
 :math:`H_k\\varepsilon` with :math:`H_k = A_e^kR - \\sum_{i<k}A_e^iLE`, and the entered mode's bound is
@@ -50,6 +52,7 @@ from scipy.optimize import linprog
 
 from .design import ObserverDesign
 from .fixed import AffineQ31, FixedTables, quantise_design
+from .reference import delay_operators
 
 __all__ = ["ErrorBound", "error_bound", "OperatorRange", "overflow_report", "innovation_bound",
            "worst_case"]
@@ -265,14 +268,26 @@ def error_bound(design: ObserverDesign, tables: FixedTables | None = None,
                        [np.zeros((ny, md.n)), np.eye(ny)]])
         return T @ Pa @ Ti
 
-    def inj(q: int) -> np.ndarray:
-        wp = parts[q]["wp"]
-        return np.concatenate([wp, np.abs(design.modes[q].C) @ wp])
+    def inj(q: int, L: int) -> np.ndarray:
+        """Injection of one ``L``-sample delay operator ``pred[L-1]`` in output coordinates:
+        ``|ΔP_L| r_x + |W_L,q| ½lsb_u + |ΔW_L| r_u + |Δc_L| + ½lsb_x`` (0 for ``L = 0``)."""
+        md, fm = design.modes[q], tab.modes[q]
+        n = md.n
+        if L == 0:
+            return np.zeros(n + ny)
+        P, W, c = delay_operators(md, design.d)
+        dd = P.shape[0]
+        op = fm.pred[L - 1]
+        Wq = op.M_q[:, n:]
+        w = (np.abs(op.M_q[:, :n] - P[L - 1]) @ np.array(md.x_range)
+             + np.abs(Wq) @ np.tile(0.5 * lsb_u, L) + np.abs(Wq - W[:, (dd - L) * design.m:]) @ np.tile(r_u, L)
+             + np.abs(op.b_q - c[L - 1]) + parts[q]["lsb_x"] * 0.5)
+        return np.concatenate([w, np.abs(md.C) @ w])
 
     cur_b = []
     for q in range(nmod):
         n = design.modes[q].n
-        zc = np.abs(pred(q, design.d)) @ Z[q] + sum(np.abs(pred(q, j)) @ inj(q) for j in range(design.d))
+        zc = np.abs(pred(q, design.d)) @ Z[q] + inj(q, design.d)
         c = zc[:n]
         # a reset inside the delay chain, after j + 1 steps of the source mode
         for k, rs in enumerate(design.resets):
@@ -288,9 +303,9 @@ def error_bound(design: ObserverDesign, tables: FixedTables | None = None,
             for j in range(design.d):
                 tail = pred(q, design.d - 1 - j)
                 zc = (np.abs(tail @ Mt @ pred(src, j + 1)) @ Z[src]
-                      + np.abs(tail @ Mt) @ sum(np.abs(pred(src, i)) @ inj(src) for i in range(j + 1))
+                      + np.abs(tail @ Mt) @ inj(src, j + 1)
                       + np.abs(tail) @ np.abs(rnd)
-                      + sum(np.abs(pred(q, i)) @ inj(q) for i in range(design.d - 1 - j)))
+                      + inj(q, design.d - 1 - j))
                 c = np.maximum(c, zc[:n])
         cur_b.append(c)
     ws = [parts[q]["w"] for q in range(nmod)]
@@ -361,6 +376,9 @@ def overflow_report(design: ObserverDesign, tables: FixedTables | None = None,
         hi = np.concatenate([md.x_oper[:, 1], r_u])
         Cy = np.hstack([md.C, md.D])
         check(f"{md.name}.step", fm.step, lo, hi, Cy)
+        for L, op in enumerate(fm.pred[1:], start=2):     # pred[0] is step
+            check(f"{md.name}.pred{L}", op, np.concatenate([lo] + [-r_u] * (L - 1)),
+                  np.concatenate([hi] + [r_u] * (L - 1)), np.hstack([Cy] + [np.zeros((design.ny, design.m))] * (L - 1)))
         check(f"{md.name}.out", fm.out, lo, hi, Cy)
         check(f"{md.name}.gain", fm.gain, -r_nu, r_nu, None)
     for rs, fr in zip(design.resets, tab.resets):

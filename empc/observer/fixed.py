@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .design import ObserverDesign
-from .reference import STATUS, measurement_validity
+from .reference import STATUS, delay_operators, measurement_validity
 
 __all__ = [
     "Q31_MAX", "exponent_for", "round_half_away", "rshift_round", "saturate",
@@ -191,13 +191,17 @@ def quantise_affine(M, in_exp, out_exp, b=None, where: str = "operator") -> Affi
 class FixedMode:
     """Quantised operators of one mode.
 
-    ``out``: ``ŷ = [C D][x⁻; u]``; ``gain``: ``L ν``; ``step``: ``[Φ Γ][x; u] + γ``.
+    ``out``: ``ŷ = [C D][x⁻; u]``; ``gain``: ``L ν``; ``step``: ``[Φ Γ][x; u] + γ``;
+    ``pred[L-1]``: the ``L``-sample delay operator ``[Φ^L  Φ^(L-1)Γ … Γ][x; u_0; …; u_(L-1)] + c_L``
+    (:func:`~empc.observer.reference.delay_operators`, quantised once from float64;
+    ``pred[0]`` equals ``step``).
     """
 
     x_exp: tuple[int, ...]
     out: AffineQ31
     gain: AffineQ31
     step: AffineQ31
+    pred: tuple[AffineQ31, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -235,7 +239,11 @@ def quantise_design(design: ObserverDesign) -> FixedTables:
         gain = quantise_affine(md.L, y_exp, x_exp, None, f"{md.name}.gain")
         step = quantise_affine(np.hstack([md.Phi, md.Gamma]), x_exp + u_exp, x_exp, md.gamma,
                                f"{md.name}.step")
-        modes.append(FixedMode(x_exp, out, gain, step))
+        P, W, c = delay_operators(md, design.d)
+        dd, m = P.shape[0], design.m
+        pred = tuple(quantise_affine(np.hstack([P[L - 1], W[:, (dd - L) * m:]]), x_exp + u_exp * L, x_exp,
+                                     c[L - 1], f"{md.name}.pred{L}") for L in range(1, dd + 1))
+        modes.append(FixedMode(x_exp, out, gain, step, pred))
     resets = []
     for rs in design.resets:
         xs, xt = modes[rs.source].x_exp, modes[rs.target].x_exp
@@ -289,7 +297,7 @@ class FixedObserver:
         """Correct with float32 readings ``y`` and return the current estimate (Q31).
 
         Scaling and overflow: readings are converted by :meth:`measure`; ``ŷ``, ``Lν`` and each
-        prediction step are :class:`AffineQ31` operators; the innovation ``Y − Ŷ − e`` and the
+        run of the delay prediction (``FixedMode.pred``) are :class:`AffineQ31` operators; the innovation ``Y − Ŷ − e`` and the
         correction ``x⁻ + Lν`` are exact int64 sums saturated once. Any saturation sets
         ``STATUS["SATURATED"]`` in :attr:`status`.
         """
@@ -304,18 +312,25 @@ class FixedObserver:
         xc, s4 = saturate(self.xp + ln)
         sat = s1 or s2 or s3 or s4
         self.xc = xc
+        # delay prediction: one L-sample operator per run of inputs without a reset tag, then
+        # the tagged reset (the order of empc_obs_step_q31)
         x, q, e_now = xc, self.mode_delayed, self.e.copy()
-        for j in range(d.d):
-            x, s = tab.modes[q].step.apply(np.concatenate([x, self.ubuf[j]]))
+        pos = 0
+        while pos < d.d:
+            end = pos
+            while end + 1 < d.d and self.tags[end] < 0:
+                end += 1
+            x, s = tab.modes[q].pred[end - pos].apply(np.concatenate([x, self.ubuf[pos:end + 1].ravel()]))
             sat |= s
-            if self.tags[j] >= 0:
-                rs = tab.resets[self.tags[j]]
+            if self.tags[end] >= 0:
+                rs = tab.resets[self.tags[end]]
                 xe = np.concatenate([x, e_now])
                 off, s5 = rs.offset.apply(xe)
                 x, s7 = rs.map.apply(xe)
                 e_now, s6 = saturate(e_now + off)
                 sat |= s5 or s6 or s7
                 q = rs.target
+            pos = end + 1
         self.e_now = e_now
         self.status = st | (STATUS["SATURATED"] if sat else 0)
         return x
