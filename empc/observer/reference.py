@@ -8,8 +8,9 @@ One sample of the runtime, in the order the generated controller calls it:
    ``PREDICT_ONLY``). The delayed prior is corrected,
    :math:`\\hat x_c = \\hat x^- + L\\,\\nu`, :math:`\\nu = y - C\\hat x^- - D u_{k-d} - e`, and the
    current estimate is predicted over the delay with the buffered inputs (and any reset
-   tags met on the way). ``e_now`` is the output offset that belongs to that estimate
-   (``e`` is the delayed filter's).
+   tags met on the way): one precomputed operator (:func:`delay_operators`) per run of
+   inputs without a tag, then the tagged reset. ``e_now`` is the output offset that belongs
+   to that estimate (``e`` is the delayed filter's).
 2. optionally :meth:`FloatObserver.reset` (a mode switch): maps the returned estimate and tags
    the newest buffered input so the delayed filter applies the same map ``d`` samples later.
 3. :meth:`FloatObserver.input` with the input :math:`u_k` the controller applies: propagates

@@ -164,8 +164,8 @@ empc_status_t empc_obs_step_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h
     uint8_t j;
     uint8_t q;
     uint8_t nvalid = 0u;
-    q31_t *cur;
-    q31_t *nxt;
+    uint8_t pos;
+    const q31_t *cur;
     if (!table_q31_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
@@ -192,18 +192,36 @@ empc_status_t empc_obs_step_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h
             xc[j] = empc_add3_sat_q31(xp[j], t1[j], 0, &st);
         }
     }
-    /* prediction over the delay */
+    /* prediction over the delay: one operator per run of inputs without a reset tag (pred),
+     * then the tagged reset (as the float variant) */
     copy_q31(en, e, t->ny);
-    copy_q31(t1, xc, m->nx);
-    cur = t1;
-    nxt = t2;
+    cur = xc;
     q = h->mode_delayed;
-    for (j = 0u; j < t->delay; ++j) {
-        q31_t *sw;
-        q = advance_q31(t, q, cur, ub + (uint16_t)j * t->nu, h->tag[j], nxt, xhat, en, yh, &st);
-        sw = cur;
-        cur = nxt;
-        nxt = sw;
+    pos = 0u;
+    while (pos < t->delay) {
+        const empc_obs_mode_q31_t *mq = &t->modes[q];
+        uint8_t end = pos;
+        while ((uint8_t)(end + 1u) < t->delay && h->tag[end] < 0) {
+            ++end;
+        }
+        if (h->tag[end] < 0) {
+            empc_affine_q31(&mq->pred[end - pos], cur, mq->nx, ub + (uint16_t)pos * t->nu, xhat, &st);
+            h->status = st;
+            return st;
+        }
+        empc_affine_q31(&mq->pred[end - pos], cur, mq->nx, ub + (uint16_t)pos * t->nu, t1, &st);
+        {
+            const empc_obs_reset_q31_t *r = &t->resets[(uint8_t)h->tag[end]];
+            /* both maps read the pre-switch [x; e] */
+            empc_affine_q31(&r->map, t1, mq->nx, en, t2, &st);
+            empc_affine_q31(&r->offset, t1, mq->nx, en, yh, &st);
+            for (j = 0u; j < t->ny; ++j) {
+                en[j] = empc_add3_sat_q31(en[j], yh[j], 0, &st);
+            }
+            q = r->target;
+        }
+        cur = t2;
+        pos = (uint8_t)(end + 1u);
     }
     copy_q31(xhat, cur, t->modes[q].nx);
     h->status = st;

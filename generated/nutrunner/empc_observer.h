@@ -61,6 +61,9 @@ typedef struct {
     empc_affine_q31_t out;   /**< yhat = [C D][x; u]         ny x (nx+nu) */
     empc_affine_q31_t gain;  /**< L nu                       nx x ny     */
     empc_affine_q31_t step;  /**< [Phi Gamma][x; u] + gamma  nx x (nx+nu) */
+    const empc_affine_q31_t *pred; /**< dd = max(delay, 1) delay operators: pred[L-1] is
+                                        [Phi^L  Phi^(L-1)Gamma ... Gamma][x; u_0..u_(L-1)] + c_L,
+                                        nx x (nx + L nu) (pred[0] = step) */
 } empc_obs_mode_q31_t;
 
 /** One reset, fixed point, on the concatenation [x; e] (nx_source + ny inputs):
@@ -121,7 +124,7 @@ empc_status_t empc_obs_set_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *h,
  * @param[out]    xhat  estimate, nx of the current mode (room for t->nx_max)
  *
  * Scaling and overflow: readings are converted with empc_q31_from_f32; yhat, L nu and each
- * prediction step are empc_affine_q31 operators (64-bit accumulators that cannot overflow,
+ * run of the delay prediction (pred) are empc_affine_q31 operators (64-bit accumulators that cannot overflow,
  * one rounding and one saturation per output); innovations and the correction are exact
  * 64-bit sums saturated once. Any saturation sets EMPC_STATUS_SATURATED.
  */
