@@ -346,3 +346,47 @@ def test_cross_compiles_for_cortex_m_without_ram_globals(clib, tmp_path):
             text, data, bss = (int(v) for v in out.splitlines()[1].split()[:3])
             assert data == 0 and bss == 0, (src.name, flags, out)
             assert text > 0
+
+
+@pytest.mark.parametrize("variant", ["q31", "f32"])
+def test_resets_close_together_and_irregular_calls_match_the_models(design, clib, variant):
+    """Several reset tags inside one delay window (one run per untagged stretch), a step
+    repeated without input, an input repeated without step: C and Python agree bit for bit."""
+    rng = np.random.default_rng(5)
+    if variant == "q31":
+        py = FixedObserver(design, None, "R_slack")
+        conv = py.u_to_q31
+    else:
+        py = FloatObserver(design, np.float32, "R_slack")
+        conv = lambda u: np.asarray(u, np.float32)  # noqa: E731
+    c = CObserver(clib, variant, "R_slack")
+    # sample -> resets requested after its step: steps 33 and 34 see three tags in the window
+    plan = {30: ["snug_slack"], 31: ["stiffen_T"], 32: ["stop_stiff"], 33: ["unstick_stiff"],
+            36: ["stop_stiff"]}
+    n_tags = 0
+    x_true = np.array([40.0, 0.0, 800.0, 0.0, 14.0, 0.0, 0.0])
+    for k in range(60):
+        x_true[1] += 0.2
+        x_true[3] = x_true[1] / 55.0
+        q = py.mode_delayed
+        C = design.modes[q].C
+        n = design.modes[q].n
+        y = C @ x_true[:n] + rng.normal(0, 0.1, design.ny)
+        n_tags = max(n_tags, sum(t >= 0 for t in py.tags))
+        reps = 2 if k in (20, 32) else 1          # a step repeated without input
+        for _ in range(reps):
+            a = py.step(y)
+            b = c.step(y)
+            assert c.status == py.status, k
+            assert np.array_equal(np.asarray(a, float), np.asarray(b, float)), (k, a, b)
+        for name in plan.get(k, []):
+            a = py.reset(name, a)
+            b = c.reset(name, b)
+            assert np.array_equal(np.asarray(a, float), np.asarray(b, float)), (k, name)
+        assert np.array_equal(np.asarray(py.e_now, float), np.asarray(c.offset(), float)), k
+        u = [float(rng.uniform(-50, 50))]
+        for _ in range(2 if k in (25, 45) else 1):  # an input repeated without step (no switch due)
+            py.input(conv(u))
+            c.input(conv(u))
+        assert c.mode == py.mode
+    assert py.mode == design.mode_index("S_stiff") and n_tags == 3
