@@ -159,3 +159,26 @@ def test_validation_names_field_and_value():
     obs = FloatObserver(design_observer("o", [good], meas, 0.25e-3, (100.0,)))
     with pytest.raises(ValueError, match=r"y: expected 5 channels, got 3"):
         obs.step([1.0, 2.0, 3.0])
+
+
+def test_delay_operators_equal_stepping_the_model(design):
+    """P_L x + W_L [u_0..u_(L-1)] + c_L is L samples of x+ = Phi x + Gamma u + gamma."""
+    from empc.observer.reference import delay_operators
+
+    rng = np.random.default_rng(3)
+    for md in design.modes:
+        P, W, c = delay_operators(md, design.d)
+        assert P.shape == (design.d, md.n, md.n) and W.shape == (md.n, design.d * design.m)
+        assert np.array_equal(P[0], md.Phi) and np.array_equal(W[:, -design.m:], md.Gamma)
+        assert np.array_equal(c[0], md.gamma)
+        for L in range(1, design.d + 1):
+            x0 = rng.normal(size=md.n) * np.array(md.x_range) * 0.1
+            U = rng.normal(size=(L, design.m)) * 50.0
+            x = x0.copy()
+            for i in range(L):
+                x = md.Phi @ x + md.Gamma @ U[i] + md.gamma
+            y = P[L - 1] @ x0 + W[:, (design.d - L) * design.m:] @ U.ravel() + c[L - 1]
+            assert np.allclose(y, x, rtol=1e-12, atol=1e-12 * np.max(np.abs(x)))
+    # d = 0 still has the one-step operator (the input is used at once)
+    P, W, c = delay_operators(design.modes[0], 0)
+    assert P.shape[0] == 1 and np.array_equal(P[0], design.modes[0].Phi)

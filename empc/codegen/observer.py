@@ -47,6 +47,9 @@ def _check_sizes(design: ObserverDesign) -> None:
         raise ValueError(f"design: sizes must fit uint8 (ny={design.ny}, nu={design.m}, nx={design.nx_max})")
     if len(design.modes) > 255 or len(design.resets) > 127:
         raise ValueError(f"design: at most 255 modes and 127 resets, got {len(design.modes)}/{len(design.resets)}")
+    if design.nx_max + max(design.d, 1) * design.m > 255:
+        raise ValueError(f"design: a delay operator has nx + d*nu = {design.nx_max + max(design.d, 1) * design.m} "
+                         "input columns, more than the 255 of its uint8 sizes")
     if mem_len(design) > 65535:
         raise ValueError(f"design: memory length {mem_len(design)} exceeds uint16")
 
