@@ -342,6 +342,7 @@ static void copy_f32(float *dst, const float *src, uint16_t n)
 #define EMPC_CM_MAC(K, xv)                                                                  \
     do {                                                                                    \
         const float x_ = (xv);                                                              \
+        const float *p = M + o;                                                             \
         s0 += p[0] * x_;                                                                    \
         if ((K) > 1) { s1 += p[1] * x_; }                                                   \
         if ((K) > 2) { s2 += p[2] * x_; }                                                   \
@@ -350,7 +351,7 @@ static void copy_f32(float *dst, const float *src, uint16_t n)
         if ((K) > 5) { s5 += p[5] * x_; }                                                   \
         if ((K) > 6) { s6 += p[6] * x_; }                                                   \
         if ((K) > 7) { s7 += p[7] * x_; }                                                   \
-        p += ld;                                                                            \
+        o += ld;                                                                            \
     } while (0)
 
 #define EMPC_CM_STORE(K, k, sk)                                                             \
@@ -366,7 +367,7 @@ static void copy_f32(float *dst, const float *src, uint16_t n)
     static void NAME(const float *M, uint8_t ld, const float *a, uint8_t na, const float *b, \
                      uint8_t nb, const float *c, float *out)                                \
     {                                                                                       \
-        const float *p = M;                                                                 \
+        uint32_t o = 0u; /* offset of the column: a pointer never steps past the table */  \
         float s0 = 0.0f;                                                                    \
         float s1 = 0.0f;                                                                    \
         float s2 = 0.0f;                                                                    \
