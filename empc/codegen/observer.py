@@ -23,6 +23,7 @@ import numpy as np
 
 from ..observer.design import ObserverDesign
 from ..observer.fixed import AffineQ31, FixedTables, quantise_design
+from ..observer.reference import delay_operators
 from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
 
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
@@ -31,8 +32,9 @@ RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.
 
 
 def mem_len(design: ObserverDesign) -> int:
-    """Length of the runtime memory array (``empc_obs_mem_len``)."""
-    return 4 * design.nx_max + design.d * design.m + 4 * design.ny
+    """Length of the runtime memory array (``empc_obs_mem_len``): ``[xp | xc | ubuf | e | e_now |
+    w1 | w2 | xn]`` = ``2 nx + d nu + 2 ny + (nx + ny) + (nx + ny + nu) + (nx + ny)``."""
+    return 5 * design.nx_max + (design.d + 1) * design.m + 5 * design.ny
 
 
 def off_now(design: ObserverDesign) -> int:
@@ -45,6 +47,9 @@ def _check_sizes(design: ObserverDesign) -> None:
         raise ValueError(f"design: sizes must fit uint8 (ny={design.ny}, nu={design.m}, nx={design.nx_max})")
     if len(design.modes) > 255 or len(design.resets) > 127:
         raise ValueError(f"design: at most 255 modes and 127 resets, got {len(design.modes)}/{len(design.resets)}")
+    if design.nx_max + max(design.d, 1) * design.m > 255:
+        raise ValueError(f"design: a delay operator has nx + d*nu = {design.nx_max + max(design.d, 1) * design.m} "
+                         "input columns, more than the 255 of its uint8 sizes")
     if mem_len(design) > 65535:
         raise ValueError(f"design: memory length {mem_len(design)} exceeds uint16")
 
@@ -59,6 +64,40 @@ def _affine(prefix: str, op: AffineQ31, arrays: list) -> dict:
         bias = f"{prefix}_bias"
         arrays.append(dict(ctype="q63_t", name=bias, values=[int(v) for v in op.B], fmt="i64"))
     return dict(n_out=op.F.shape[0], n_in=op.F.shape[1], coef=coef, bias=bias, rsh=rsh)
+
+
+def _sparse(prefix: str, A: np.ndarray, B: np.ndarray, c: np.ndarray, farrays: list) -> dict:
+    """Float32 sparse operator ``A a + B b + c`` (``empc_sparse_f32_t``): the entries of ``A``,
+    then of ``B``, that are not exactly zero in float32, each sorted by row and column, and
+    the nonzero constants."""
+    A32 = np.asarray(A, np.float64).astype(np.float32)
+    B32 = np.asarray(B, np.float64).astype(np.float32)
+    c32 = np.ravel(np.asarray(c, np.float64).astype(np.float32))
+    n = A32.shape[0]
+    if n > 255 or A32.shape[1] > 255 or B32.shape[1] > 255:
+        raise ValueError(f"{prefix}: sparse operator larger than 255 rows or columns per part")
+    row, col, v, cnt = [], [], [], []
+    for M in (A32, B32):
+        r_, c_ = np.nonzero(M)          # row-major order: by row, then column
+        row += [int(i) for i in r_]
+        col += [int(j) for j in c_]
+        v += [float(M[i, j]) for i, j in zip(r_, c_)]
+        cnt.append(int(r_.size))
+    crow = [int(i) for i in np.flatnonzero(c32 != 0)]
+    if max(cnt + [len(crow)]) > 255:
+        raise ValueError(f"{prefix}: more than 255 nonzero entries in one part")
+    farrays += [dict(ctype="uint8_t", name=f"{prefix}_row", values=row, fmt="u8"),
+                dict(ctype="uint8_t", name=f"{prefix}_col", values=col, fmt="u8"),
+                dict(ctype="float32_t", name=f"{prefix}_v", values=v, fmt="f32"),
+                dict(ctype="uint8_t", name=f"{prefix}_crow", values=crow, fmt="u8"),
+                dict(ctype="float32_t", name=f"{prefix}_cv", values=[float(c32[i]) for i in crow], fmt="f32")]
+    return dict(n_out=n, n_a=cnt[0], n_b=cnt[1], n_c=len(crow), row=f"{prefix}_row", col=f"{prefix}_col",
+                v=f"{prefix}_v", crow=f"{prefix}_crow", cv=f"{prefix}_cv")
+
+
+def _colmajor(M: np.ndarray) -> np.ndarray:
+    """``M`` in column-major order (the layout of the dense kernels ``cm_f32``)."""
+    return np.asarray(M, np.float64).T.ravel()
 
 
 def _context(design: ObserverDesign, tab: FixedTables) -> dict:
@@ -82,13 +121,29 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         qmodes.append(dict(nx=md.n, x_exp=f"{pre}_x_exp", comment=md.name,
                            out=_affine(f"{pre}_out", fm.out, arrays),
                            gain=_affine(f"{pre}_gain", fm.gain, arrays),
-                           step=_affine(f"{pre}_step", fm.step, arrays)))
+                           step=_affine(f"{pre}_step", fm.step, arrays),
+                           pred_name=f"{pre}_pred",
+                           pred=[_affine(f"{pre}_pred{L + 1}", op, arrays) for L, op in enumerate(fm.pred)]))
         fm_ = dict(nx=md.n, comment=md.name)
-        for fld, mat in (("Phi", md.Phi), ("Gamma", md.Gamma), ("gamma", md.gamma), ("C", md.C),
-                         ("D", md.D), ("L", md.L)):
-            nm = f"{pre}_{fld}_f32"
-            farrays.append(dict(ctype="float32_t", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
-            fm_[fld] = nm
+        Pw, Ww, cw = delay_operators(md, design.d)
+        dd, m = Pw.shape[0], design.m
+        ops = [_colmajor(np.hstack([Pw[L - 1], Ww[:, (dd - L) * m:]])) for L in range(1, dd + 1)]
+        farrays.append(dict(ctype="float32_t", name=f"{pre}_M_f32", values=[float(v) for v in np.concatenate(ops)],
+                            fmt="f32"))
+        fm_["M"] = f"{pre}_M_f32"
+        fm_["c"] = "0"
+        if np.any(cw.astype(np.float32) != 0):
+            fm_["c"] = f"{pre}_c_f32"
+            farrays.append(dict(ctype="float32_t", name=f"{pre}_c_f32",
+                                values=[float(v) for v in np.ravel(cw)], fmt="f32"))
+        nd = design.m if np.any(md.D.astype(np.float32) != 0) else 0
+        farrays.append(dict(ctype="float32_t", name=f"{pre}_CD_f32", fmt="f32",
+                            values=[float(v) for v in _colmajor(np.hstack([md.C, md.D[:, :nd]]))]))
+        fm_["CD"] = f"{pre}_CD_f32"
+        fm_["nd"] = nd
+        farrays.append(dict(ctype="float32_t", name=f"{pre}_L_f32", values=[float(v) for v in _colmajor(md.L)],
+                            fmt="f32"))
+        fm_["L"] = f"{pre}_L_f32"
         fmodes.append(fm_)
     qresets, fresets = [], []
     for k, (rs, fr) in enumerate(zip(design.resets, tab.resets)):
@@ -96,13 +151,12 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         qresets.append(dict(source=rs.source, target=rs.target, comment=rs.name,
                             map=_affine(f"{pre}_map", fr.map, arrays),
                             offset=_affine(f"{pre}_offset", fr.offset, arrays)))
-        fr_ = dict(source=rs.source, target=rs.target, comment=rs.name)
-        for fld, mat in (("R", rs.R), ("Re", rs.R_e), ("r", rs.r), ("E", rs.E), ("Ee", rs.E_e), ("s", rs.s)):
-            nm = f"{pre}_{fld}_f32"
-            farrays.append(dict(ctype="float32_t", name=nm, values=[float(v) for v in np.ravel(mat)], fmt="f32"))
-            fr_[fld] = nm
+        fr_ = dict(source=rs.source, target=rs.target, comment=rs.name,
+                   op=_sparse(f"{pre}_f32", np.vstack([rs.R, rs.E]), np.vstack([rs.R_e, rs.E_e]),
+                              np.concatenate([rs.r, rs.s]), farrays))
         fresets.append(fr_)
-    fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "f32": c_float32}
+    fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "u8": lambda v: f"{int(v)}u",
+           "f32": c_float32}
     for a in arrays + farrays:
         vals = [fmt[a["fmt"]](v) for v in a["values"]] or ["0"]  # C forbids empty arrays
         a["n"] = len(vals)
