@@ -54,7 +54,10 @@ __all__ = ["BenchError", "Tools", "find_tools", "CYCLE_MODEL", "M4_FLAGS", "Reco
 
 M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror")
-TARGET_OPT = ("-O2", "-ffunction-sections", "-fdata-sections")
+# -fno-tree-loop-distribute-patterns: GCC would turn the runtime's short copy and zeroing
+# loops (a few floats) into calls to newlib-nano's byte-wise memmove/memset, several times
+# slower than the loop itself; the CMake toolchain file sets the same flag
+TARGET_OPT = ("-O2", "-ffunction-sections", "-fdata-sections", "-fno-tree-loop-distribute-patterns")
 DAQP_VERSION = "0.11.0"
 HARNESS_PREFIX = "bench_harness_"
 QEMU_MACHINE = "mps2-an386"
