@@ -370,8 +370,9 @@ def _write_ctl_tables(dst: Path, name: str, ny: int, nu: int, recs, law_sets) ->
     (dst / "bench_data.c").write_text("\n".join(body) + "\n")
 
 
-def _write_daqp_tables(dst: Path, cmpc, theta_phys: np.ndarray) -> None:
-    """daqp_data.h: the condensed QP with the parameter scaling folded into F and B."""
+def _write_daqp_tables(dst: Path, cmpc, theta_phys: np.ndarray, cold: np.ndarray | None = None) -> None:
+    """daqp_data.h: the condensed QP with the parameter scaling folded into F and B, the θ
+    to solve it at and, per θ, whether DAQP starts cold (working set cleared) or warm."""
     q = cmpc.mpqp
     inv = 1.0 / np.asarray(cmpc.theta_scale, float)
     F = np.asarray(q.F, float) * inv[None, :]
@@ -386,6 +387,9 @@ def _write_daqp_tables(dst: Path, cmpc, theta_phys: np.ndarray) -> None:
     for key, a in tabs.items():
         a = np.asarray(a, float)
         lines.append(f"static const float bench_qp_{key}[{max(a.size, 1)}] = {{\n    {_c_floats(a)}\n}};")
+    c = np.zeros(theta_phys.shape[0], np.uint8) if cold is None else np.asarray(cold, np.uint8)
+    lines.append(f"static const unsigned char bench_qp_cold[{max(c.size, 1)}] = {{ "
+                 f"{', '.join(str(int(v)) for v in c) or '0'} }};")
     lines.append("#endif")
     (dst / "daqp_data.h").write_text("\n".join(lines) + "\n")
 
@@ -1161,19 +1165,29 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     dq = res.designs[qp_phase]
     pq = len(dq.cmpc.theta_names)
     theta_qp = np.vstack([r.theta[r.phase == qp_phase, :pq] for r in recs]).astype(np.float32)
+    # DAQP warm-starts from the previous sample's working set, except where the phase's QP is
+    # entered (a switch into the phase: nothing to warm-start from), which is a cold start
+    cold = np.concatenate([np.diff(np.concatenate([[0], (r.phase == qp_phase).astype(int)]))[r.phase == qp_phase] > 0
+                           for r in recs]).astype(np.uint8)
     if quick and theta_qp.shape[0] > 200:
-        theta_qp = theta_qp[np.linspace(0, theta_qp.shape[0] - 1, 200).astype(int)]
+        keep = np.linspace(0, theta_qp.shape[0] - 1, 200).astype(int)
+        theta_qp, cold = theta_qp[keep], cold[keep]
+    if cold.size:
+        cold[0] = 1
     # DAQP is driven at the same points as the law: the recorded θ, the θ that reach the
-    # deepest leaves of the phase's tree and the centre of every critical region
+    # deepest leaves of the phase's tree and the centre of every critical region — each of
+    # those an isolated point, so a cold start (as at the switch into the phase)
     n_qp_recorded = theta_qp.shape[0]
-    theta_qp = np.vstack([theta_qp, law_sets[qp_phase][1][:, :pq].astype(np.float32)])
+    extra = law_sets[qp_phase][1][:, :pq].astype(np.float32)
+    theta_qp = np.vstack([theta_qp, extra])
+    cold = np.concatenate([cold, np.ones(extra.shape[0], np.uint8)])
     progress(f"DAQP on {n_qp_recorded} recorded θ and {theta_qp.shape[0] - n_qp_recorded} "
              f"worst-case-path and region-centre θ of phase {dq.spec.name} ...")
     ddir = root / "daqp"
     ddir.mkdir()
     for fn, text in files.items():
         (ddir / fn).write_text(text)
-    _write_daqp_tables(ddir, dq.cmpc, theta_qp)
+    _write_daqp_tables(ddir, dq.cmpc, theta_qp, cold)
     daqp_c = sorted((daqp_src / "src").glob("*.c"))
     dinc = [daqp_src / "include", ddir]
     dexe = ddir / "bench_host_daqp"
@@ -1279,6 +1293,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "host_law_ns_median": float(np.median(lhost_ns[:, 0])), "host_law_ns_max": int(lhost_ns[:, 0].max()),
         "daqp_m4_instructions_max": daqp_worst_i,
         "daqp_n_theta_recorded": int(n_qp_recorded),
+        "daqp_n_cold_starts": int(cold.sum()),
         "daqp_m4_instructions_max_recorded": int(d_ins[:n_qp_recorded].max()),
         "daqp_m4_instructions_max_worst_case_thetas": int(d_ins[n_qp_recorded:].max()),
         "daqp_m4_instructions_max_feasible": int(d_ins[flags > 0].max()) if np.any(flags > 0) else None, "daqp_m4_instructions_median": float(np.median(d_ins)),

@@ -126,6 +126,8 @@ def test_bench_json_keys_and_consistency(quick_run):
     assert parts["max"]["observer"] > 0 and parts["max"]["supervisor"] > 0 and parts["max"]["law"] > 0
     # DAQP is driven at the recorded θ and at the law's deepest-leaf θ
     assert doc["daqp_n_theta"] > doc["daqp_n_theta_recorded"] > 0
+    # cold starts: every driven (isolated) point, and at least the first recorded one
+    assert doc["daqp_n_cold_starts"] >= doc["daqp_n_theta"] - doc["daqp_n_theta_recorded"] + 1
     assert doc["daqp_m4_instructions_max"] == max(doc["daqp_m4_instructions_max_recorded"],
                                                   doc["daqp_m4_instructions_max_worst_case_thetas"])
 

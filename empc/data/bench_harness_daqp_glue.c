@@ -10,6 +10,7 @@
  * daqp_data.h (written by empc.bench) holds the QP: BENCH_QP_N, _M, _P and the tables.
  */
 #include "api.h"
+#include "auxiliary.h"
 
 #include "daqp_data.h"
 
@@ -60,6 +61,14 @@ int bench_daqp_setup(void)
     return setup_daqp(&bench_qp, &bench_work, 0);
 }
 
+static int bench_cold = 0;
+
+/* the next solve starts cold (working set cleared) when cold != 0 */
+void bench_daqp_cold_next(int cold)
+{
+    bench_cold = cold;
+}
+
 void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, int *iter)
 {
     float th[BENCH_QP_P];
@@ -82,6 +91,9 @@ void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, int *ite
             s += bench_qp_B[i * BENCH_QP_P + j] * th[j];
         }
         bench_bu[i] = s;
+    }
+    if (bench_cold) {
+        daqp_deactivate_constraints(&bench_work);
     }
     *exitflag = daqp_update_ldp(DAQP_UPDATE_v + DAQP_UPDATE_d, &bench_work, &bench_qp);
     if (*exitflag >= 0) {

@@ -10,6 +10,7 @@
 
 int bench_daqp_setup(void);
 void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, int *iter);
+void bench_daqp_cold_next(int cold);
 
 static uint32_t bench_daqp_out[BENCH_QP_N_THETA * (BENCH_QP_N + 2)];
 
@@ -26,6 +27,7 @@ int main(void)
     for (k = 0u; k < BENCH_QP_N_THETA; ++k) {
         float z[BENCH_QP_N];
         int flag = 0, iter = 0;
+        bench_daqp_cold_next((int)bench_qp_cold[k]);
         bench_mark();
         bench_daqp_solve(&bench_qp_theta[k * BENCH_QP_P], z, &flag, &iter);
         for (j = 0u; j < BENCH_QP_N; ++j) {

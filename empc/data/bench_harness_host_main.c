@@ -21,6 +21,7 @@
 #include "daqp_data.h"
 #define BENCH_HOST_DAQP
 #define bench_daqp_setup() 0
+#define bench_daqp_cold_next(c) ((void)(c))
 static void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, int *iter)
 {
     uint16_t law_index = 0xFFFFu;
@@ -31,6 +32,7 @@ static void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, i
 #include "daqp_data.h"
 int bench_daqp_setup(void);
 void bench_daqp_solve(const float *theta_phys, float *z, int *exitflag, int *iter);
+void bench_daqp_cold_next(int cold);
 #define BENCH_CALLS BENCH_QP_N_THETA
 #else
 #include "bench_config.h"
@@ -87,6 +89,7 @@ int main(int argc, char **argv)
             float z[BENCH_QP_N] = {0.0f};
             int flag = 0, iter = 0;
             int64_t dt;
+            bench_daqp_cold_next((int)bench_qp_cold[k]);
             t0 = bench_now();
             bench_daqp_solve(&bench_qp_theta[k * BENCH_QP_P], z, &flag, &iter);
             t1 = bench_now();
