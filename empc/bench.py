@@ -59,6 +59,9 @@ STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror")
 # slower than the loop itself; the CMake toolchain file sets the same flag
 TARGET_OPT = ("-O2", "-ffunction-sections", "-fdata-sections", "-fno-tree-loop-distribute-patterns")
 DAQP_VERSION = "0.11.0"
+#: at most this many critical-region centres are driven per phase (evenly spread over the
+#: solver's region order) so a large partition does not make the qemu run long
+MAX_REGION_CENTRES = 1000
 HARNESS_PREFIX = "bench_harness_"
 QEMU_MACHINE = "mps2-an386"
 
@@ -284,19 +287,23 @@ def deepest_thetas(tree, k: int, recorded: np.ndarray | None = None) -> tuple[np
     return np.array(thetas, np.float32), np.array(depths, int)
 
 
-def region_centres(design) -> np.ndarray:
+def region_centres(design, limit: int | None = None) -> np.ndarray:
     r"""Chebyshev centre of every critical region of ``design.solution`` (physical θ, float32).
 
     Each region :math:`\{\vartheta : E\vartheta \le e\}` of the scaled mpQP gets the centre of
     its largest inscribed ball (rows normalised); the scaled centre times ``theta_scale`` is the
     physical θ. Every region's optimal active set is then exercised once: an online
     active-set solver's work grows with the active set, so these points probe its worst case
-    as the deepest leaves probe the tree's. Regions thinner than 1e-9 are skipped.
+    as the deepest leaves probe the tree's. Regions thinner than 1e-9 are skipped; with
+    ``limit``, at most that many regions, evenly spread over the solver's order.
     """
     from .mpqp.lp import chebyshev
 
+    regs = list(design.solution.regions)
+    if limit is not None and len(regs) > limit:
+        regs = [regs[i] for i in np.linspace(0, len(regs) - 1, limit).astype(int)]
     out = []
-    for reg in design.solution.regions:
+    for reg in regs:
         E, e = np.asarray(reg.E, float), np.asarray(reg.e, float)
         nrm = np.linalg.norm(E, axis=1)
         keep = nrm > 0
@@ -1037,9 +1044,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         n_deep = th.shape[0]
         if tree.stats.n_regions > 1:
             # and every critical region's centre (where DAQP is driven too)
-            cen = region_centres(d)
-            if quick and cen.shape[0] > 20:
-                cen = cen[np.linspace(0, cen.shape[0] - 1, 20).astype(int)]
+            cen = region_centres(d, 20 if quick else MAX_REGION_CENTRES)
             th = np.vstack([th, cen])
         # float32 laws are driven directly; Q31 laws through the controller's float adapter
         # (the path the step takes), wrapped in bench_data.c
