@@ -300,11 +300,33 @@ def test_region_budget_partial_result():
 
 
 def test_time_limit_partial_result():
-    prob = double_integrator(15)
+    prob = chain_of_masses(2, 2, N=10)                  # ~14 000 regions, ~20 CPU s in full
     with pytest.warns(IncompleteSolutionWarning, match="time_limit"):
-        sol = solve(prob, time_limit=0.05)
+        sol = solve(prob, time_limit=1.0)
     assert sol.status == "time_limit" and not sol.complete
-    assert 1 <= len(sol.regions) < len(solve(prob).regions)
+    assert len(sol.regions) >= 1 and sol.stats["queued"] > 0
+    assert sol.stats["seconds"] < 1.0 + 2.0
+    rep = verify(prob, sol, n_samples=2000)              # what is kept is exact
+    assert rep.max_rel_error <= 1e-6 and rep.n_overlap_conflicts == 0 and rep.n_uncovered > 0
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_time_limit_is_checked_inside_long_expansions(workers):
+    # thesis-size nutrunner (m = 150, p = 9): one region expansion can take seconds
+    # (hundreds of facet LPs, degenerate facets resolved piece by piece), so the limit
+    # must be checked inside it; a run with time_limit=120 used to overrun to 324 s
+    import time
+    prob = nutrunner("thesis")
+    limit = 3.0
+    t0 = time.perf_counter()
+    with pytest.warns(IncompleteSolutionWarning, match=r"time_limit: time limit 3 s"):
+        sol = solve(prob, time_limit=limit, workers=workers)
+    elapsed = time.perf_counter() - t0
+    assert elapsed < limit + 2.0, elapsed
+    assert sol.status == "time_limit" and not sol.complete
+    assert sol.stats["seconds"] < limit + 2.0
+    assert sol.stats["queued"] > 0
+    assert all(r.radius >= 1e-8 for r in sol.regions)   # partial result: the regions expanded in time
 
 
 # ----------------------------------------------------------- parallel, io

@@ -28,6 +28,43 @@ class LPStats:
     highs = 0
 
 
+_HIGHS_QUIET = False
+
+
+def _new_highs():
+    """A silent ``highspy.Highs``.
+
+    HiGHS prints its copyright banner to the C-level stdout in the first
+    constructor call of a process, before any option can switch output off;
+    that one call runs with file descriptor 1 pointed at /dev/null.
+    """
+    global _HIGHS_QUIET
+    if _HIGHS_QUIET:
+        h = highspy.Highs()
+    else:
+        import os
+        import sys
+        try:
+            sys.stdout.flush()
+            saved = os.dup(1)
+        except (OSError, ValueError, AttributeError):
+            saved = None
+        if saved is None:
+            h = highspy.Highs()
+        else:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(devnull, 1)
+                h = highspy.Highs()
+            finally:
+                os.dup2(saved, 1)
+                os.close(saved)
+                os.close(devnull)
+        _HIGHS_QUIET = True
+    h.setOptionValue("output_flag", False)
+    return h
+
+
 def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     """min c'x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub via HiGHS.
 
@@ -40,8 +77,7 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     rl = np.concatenate([np.full(A_ub.shape[0], -highspy.kHighsInf)]
                         + ([b_eq] if A_eq is not None else []))
     ru = np.concatenate([b_ub] + ([b_eq] if A_eq is not None else []))
-    h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
+    h = _new_highs()
     h.setOptionValue("primal_feasibility_tolerance", 1e-10)
     h.setOptionValue("dual_feasibility_tolerance", 1e-10)
     lp = highspy.HighsLp()

@@ -65,6 +65,10 @@ class IncompleteSolutionWarning(UserWarning):
 _INF = 1e30
 
 
+class _TimeUp(Exception):
+    """Raised inside the exploration when the time limit has passed (caught by ``solve``)."""
+
+
 class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
@@ -167,6 +171,13 @@ class _Explorer:
         self.n_fallback = 0
         self.n_unresolved = 0
         self.n_qp = 0
+        #: ``time.perf_counter()`` value after which long inner work stops (``None``: no limit)
+        self.deadline = None
+
+    def tick(self):
+        """Stop (raise ``_TimeUp``) once the deadline has passed; called inside every inner loop."""
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            raise _TimeUp
 
     # ------------------------------------------------------------ QP oracle
     def qp_active_set(self, t, warm=None):
@@ -357,6 +368,7 @@ class _Explorer:
         for j in order:
             if done[j]:
                 continue
+            self.tick()
             dup = np.flatnonzero((E @ E[j] > 1 - 1e-10) & (np.abs(e - e[j]) < 1e-10))
             done[dup] = True
             if is_hit[j] and len(dup) == 1:
@@ -411,6 +423,7 @@ class _Explorer:
         labels = data["labels"]
         neighbours = []
         for j, (dup, fc, fr) in facets.items():
+            self.tick()
             lab = labels[dup]
             if np.any(lab < 0):
                 continue      # facet of the parameter set Θ
@@ -436,6 +449,7 @@ class _Explorer:
         for attempt in range(5):
             sc = 10.0 ** (-attempt)
             for _ in range(2):
+                self.tick()
                 tries += 1
                 v = self.rng.standard_normal(self.p)
                 v -= (v @ nrm) * nrm
@@ -482,6 +496,7 @@ class _Explorer:
                 VF = None                               # inaccurate vertices: do not use
         pieces = 0
         while stack:
+            self.tick()
             pieces += 1
             if pieces > 200:
                 self.n_unresolved += 1
@@ -523,6 +538,7 @@ class _Explorer:
                 cand = cand[mx > -1e-9]
             cutE, cute = [], []
             for k in cand:
+                self.tick()
                 # does row k of the neighbour cut this piece of the facet?
                 _, val = _lp.lp_max(E2[k], PEf, Pef, eq_row=nrm, eq_rhs=off)
                 if val - e2[k] > 1e-7:          # same tolerance as the acceptance in neighbour_at
@@ -588,6 +604,7 @@ class _Explorer:
         pts += list(self.rng.uniform(-1, 1, (400, p)))
         feasible_seen = False
         for t in pts:
+            self.tick()
             if np.any(self.TE @ t > self.Te):
                 continue
             S = self.qp_active_set(t)
@@ -635,16 +652,26 @@ def _dedupe_rows(E, e):
 _WORKER = None
 
 
-def _worker_init(prob, regularize, min_radius, seed, tuning):
+def _worker_init(prob, regularize, min_radius, seed, tuning, deadline):
     global _WORKER
     _WORKER = _Explorer(prob, regularize, min_radius, seed, tuning)
+    _WORKER.deadline = deadline       # perf_counter is system-wide (CLOCK_MONOTONIC) under fork
 
 
 def _worker_expand(batch):
+    """Expand a batch; on the deadline return what was done and the unexpanded rest."""
     ex = _WORKER
-    l0, h0 = _lp.LPStats.daqp, _lp.LPStats.highs
-    out = [ex.expand(AS) for AS in batch]
-    return out, (_lp.LPStats.daqp - l0, _lp.LPStats.highs - h0, ex.n_fallback, ex.n_unresolved)
+    l0, h0, f0, u0 = _lp.LPStats.daqp, _lp.LPStats.highs, ex.n_fallback, ex.n_unresolved
+    out = []
+    rest = []
+    for i, AS in enumerate(batch):
+        try:
+            out.append(ex.expand(AS))
+        except _TimeUp:
+            rest = list(batch[i:])
+            break
+    return out, rest, (_lp.LPStats.daqp - l0, _lp.LPStats.highs - h0, ex.n_fallback - f0,
+                       ex.n_unresolved - u0)
 
 
 def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | None = None,
@@ -700,13 +727,19 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     if not (min_radius > 0):
         raise ValueError(f"min_radius must be positive, got {min_radius!r}")
     t_start = time.perf_counter()
+    deadline = None if time_limit is None else t_start + float(time_limit)
     ex = _Explorer(prob, regularize, min_radius, seed, tuning)
+    ex.deadline = deadline
     lp0 = (_lp.LPStats.daqp, _lp.LPStats.highs)
-    AS0 = ex.initial_active_set()
-    seen = {AS0}
-    queue = deque([AS0])
     records = []
     status = "complete"
+    try:
+        AS0 = ex.initial_active_set()
+    except _TimeUp:
+        AS0 = None
+        status = "time_limit"
+    seen = {AS0}
+    queue = deque([AS0] if AS0 is not None else [])
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -716,7 +749,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     def budget_hit():
         if max_regions is not None and len(records) >= max_regions:
             return "max_regions"
-        if time_limit is not None and time.perf_counter() - t_start > time_limit:
+        if deadline is not None and time.perf_counter() > deadline:
             return "time_limit"
         return None
 
@@ -736,34 +769,53 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
             if why:
                 status = why
                 break
-            rec, nbs = ex.expand(queue.popleft())
+            AS = queue.popleft()
+            try:
+                rec, nbs = ex.expand(AS)
+            except _TimeUp:
+                # stopped inside the expansion: the region is not kept and stays queued
+                queue.appendleft(AS)
+                status = "time_limit"
+                break
             absorb(rec, nbs)
         extra = [0, 0, ex.n_fallback, ex.n_unresolved]
-    else:
+    elif queue:
         import concurrent.futures as cf
         import multiprocessing as mp
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
-        with cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
-                                    initargs=(prob, regularize, min_radius, seed, tuning)) as pool:
+        pool = cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
+                                      initargs=(prob, regularize, min_radius, seed, tuning, deadline))
+        try:
             pending = set()
             while queue or pending:
                 why = budget_hit()
                 if why:
                     status = why
-                    for fu in pending:
-                        fu.cancel()
                     break
                 while queue and len(pending) < 4 * workers:
                     bs = max(1, min(32, len(queue) // (2 * workers) or 1))
                     batch = [queue.popleft() for _ in range(min(bs, len(queue)))]
-                    pending.add(pool.submit(_worker_expand, batch))
-                done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                    fu = pool.submit(_worker_expand, batch)
+                    fu.batch = batch
+                    pending.add(fu)
+                wait = None if deadline is None else max(0.0, deadline - time.perf_counter()) + 0.05
+                done, pending = cf.wait(pending, timeout=wait, return_when=cf.FIRST_COMPLETED)
                 for fu in done:
-                    out, cnt = fu.result()
+                    out, rest, cnt = fu.result()
                     for i in range(4):
                         extra[i] += cnt[i]
                     for rec, nbs in out:
                         absorb(rec, nbs)
+                    queue.extend(rest)
+            # batches still running or not started stay queued (their results are not waited for)
+            for fu in pending:
+                queue.extend(fu.batch)
+        finally:
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:           # this pool's own workers (a batch may still be running)
+                if proc.is_alive():
+                    proc.terminate()
     if bar is not None:
         bar.close()
     if max_regions is not None and len(records) > max_regions:
@@ -776,7 +828,9 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
                  qp_solves=ex.n_qp, qp_ipm_fallbacks=getattr(ex, "n_ipm", 0), degenerate_facets=extra[2], unresolved_facets=extra[3],
                  zero_rows=ex.n_zero_rows, duplicate_rows=ex.n_duplicate_rows, workers=int(workers))
     if status != "complete":
-        warnings.warn(f"mpQP exploration stopped early ({status}): {len(regions)} regions kept, "
+        limit = (f"time limit {time_limit:g} s, stopped after {elapsed:.1f} s" if status == "time_limit"
+                 else f"region budget {max_regions}")
+        warnings.warn(f"mpQP exploration stopped early ({status}: {limit}): {len(regions)} regions kept, "
                       f"{len(queue)} optimal active sets still queued; the partition is partial",
                       IncompleteSolutionWarning, stacklevel=2)
     if stats["unresolved_facets"]:
