@@ -237,6 +237,89 @@ def test_badly_scaled_problem():
     check(prob, sol)
 
 
+# ------------------------------------------------- thin regions, LP certificates
+def _di_delta_u_mpc(Ts, Hp):
+    """Double integrator MPC in Δu form with |v| ≤ 2 at every step (θ = [p, v, u_prev])."""
+    from empc.discretise import discretise
+    from empc.mpc import Bound, Input, Interval, MPCSpec, Track, condense
+    model = discretise(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]), np.eye(2),
+                       np.zeros((2, 1)), Ts, state_names=("p", "v"))
+    spec = MPCSpec(Hp=Hp, inputs=(Input("u", -1.0, 1.0, R_delta=0.1, prev=Interval("u_prev", -1, 1)),),
+                   state_box=(Interval("p", -5.0, 5.0, 5.0), Interval("v", -2.0, 2.0, 2.0)),
+                   tracks=(Track("p", 1.0), Track("v", 0.1)), bounds=(Bound("v", -2.0, 2.0),))
+    return condense(spec, model).mpqp
+
+
+@pytest.mark.parametrize("Ts", [1.0, 0.5])
+def test_delta_u_mpc_with_state_bounds_has_no_overlaps(Ts):
+    # reported: 8 overlap conflicts (samples in two regions with different laws) at Ts = 1, Hp = 6
+    prob = _di_delta_u_mpc(Ts, 6)
+    sol = solve(prob)
+    rep = verify(prob, sol, n_samples=10_000, seed=0)
+    assert rep.n_overlap_conflicts == 0 and rep.n_uncovered == 0 and rep.max_rel_error <= 1e-6, rep
+    check(prob, sol)
+
+
+def _true_chebyshev_radius(prob, active):
+    """Chebyshev radius (normalised t) of CR_active rebuilt from the KKT system of the problem
+    data, by scipy's linprog: independent of the solver's own LP code."""
+    from scipy.optimize import linprog
+    a = list(active)
+    n, p, k = prob.n, prob.p, len(a)
+    N = np.setdiff1d(np.arange(prob.m), a)
+    KKT = np.block([[prob.H, prob.A[a].T], [prob.A[a], np.zeros((k, k))]])
+    s0 = np.linalg.solve(KKT, np.concatenate([-prob.f, prob.b[a]]))
+    sT = np.linalg.solve(KKT, np.vstack([-prob.F, prob.B[a]]))
+    G = np.vstack([-sT[n:], prob.A[N] @ sT[:n] - prob.B[N]])       # G θ <= g: λ >= 0, slack >= 0
+    g = np.concatenate([s0[n:], prob.b[N] - prob.A[N] @ s0[:n]])
+    sc, c = (prob.theta_max - prob.theta_min) / 2, (prob.theta_max + prob.theta_min) / 2
+    Gt, gt = G * sc, g - G @ c
+    nr = np.linalg.norm(Gt, axis=1)
+    Gt = np.vstack([Gt[nr > 1e-12] / nr[nr > 1e-12, None], np.eye(p), -np.eye(p)])
+    gt = np.concatenate([gt[nr > 1e-12] / nr[nr > 1e-12], np.ones(2 * p)])
+    res = linprog(np.r_[np.zeros(p), -1.0], A_ub=np.hstack([Gt, np.ones((Gt.shape[0], 1))]), b_ub=gt,
+                  bounds=[(None, None)] * p + [(None, 1.0)], method="highs")
+    return -res.fun if res.status == 0 else -np.inf
+
+
+def test_thin_regions_are_real_and_do_not_overlap():
+    # chain of masses N = 10 has regions ~1e-7 thin.  DAQP's proximal LP returned Chebyshev
+    # "balls" violating rows by ~4e-7 there, which the certificate accepted because its
+    # feasibility tolerance was scaled by the largest |e| of the region (rows with a tiny
+    # t-part have huge offsets): 5 empty active sets were kept as regions, and centres outside
+    # their region gave negative slacks to the facet tests, which then dropped true facets
+    # (an overlap with a wrong law, error 3.6e3, depending on the ray directions).
+    prob = chain_of_masses(2, 1, N=10)
+    sol = solve(prob)
+    thin = [r for r in sol.regions if r.radius < 1e-5]
+    assert thin                                   # the case this test is about
+    for r in thin:
+        assert _true_chebyshev_radius(prob, r.active) > 1e-9, r.active
+    for r in sol.regions:                         # the stored centre is inside the stored rows
+        assert np.all(r.E @ r.center <= r.e + 1e-9)
+    rep = verify(prob, sol, n_samples=3000, seed=1)
+    assert rep.n_overlap_conflicts == 0 and rep.n_uncovered == 0 and rep.max_rel_error <= 1e-6, rep
+
+
+def test_lp_certificate_is_not_loosened_by_far_rows():
+    from empc.mpqp import lp as _lp
+    # max x1 s.t. x1 <= 1, -x1 <= 1, x2 <= 1, -x2 <= 1 and a far row x1 + x2 <= 1e8;
+    # a point that violates x1 <= 1 by 3e-7 (with exact multipliers) must not be accepted as
+    # it is: either rejected or polished onto its active rows
+    A = np.array([[1.0, 0], [-1, 0], [0, 1], [0, -1], [1, 1]])
+    bu = np.array([1.0, 1, 1, 1, 1e8])
+    bl = np.full(5, -1e30)
+    c = np.array([-1.0, 0.0])
+    lam = np.array([1.0, 0, 0, 0, 0])
+    ok, x = _lp._certify(c, A, bu, bl, np.array([1.0 + 3e-7, 0.3]), lam)
+    assert not ok or (A @ x - bu).max() <= 1e-10
+    # a violation the active rows cannot repair (x2 <= 1 violated, not active) is rejected
+    ok, x = _lp._certify(c, A, bu, bl, np.array([1.0, 1.0 + 3e-7]), lam)
+    assert not ok
+    ok, x = _lp._certify(c, A, bu, bl, np.array([1.0, 0.3]), lam)
+    assert ok and np.array_equal(x, [1.0, 0.3])
+
+
 # ------------------------------------------------------------------- errors
 def test_semidefinite_H_error_and_regularisation():
     H = np.array([[1.0, 0.0], [0.0, 0.0]])

@@ -105,21 +105,30 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     return None, "failed"
 
 
-def _certify(c, A, bu, bl, x, lam):
+def _certify(c, A, bu, bl, x, lam, bscale=None):
     """Polish a DAQP LP answer on its active set and certify optimality.
 
-    Multipliers of the (nonzero-λ) active rows are recomputed by least squares,
-    the point is projected onto those rows, and the answer is accepted only if
-    the point is primal feasible, the multipliers are dual feasible and the
-    duality gap is below 1e-10 (relative).
+    First DAQP's own multipliers are checked: dual residual ``‖c + Aᵀλ‖∞``
+    below 1e-10 relative to ``1 + ‖c‖∞``, every row feasible to
+    ``1e-10 (1 + |A_i|·|x|)`` (relative to the size of the row's own terms, so
+    rows with a large right-hand side far away do not loosen the test), and a
+    duality gap below 1e-10 relative.  Otherwise multipliers of the
+    (nonzero-λ) active rows are recomputed by least squares, the point is
+    projected onto those rows, and the answer is accepted only if it passes the
+    same tests.  (``bscale`` is accepted for backward compatibility and unused.)
     """
     lam = np.asarray(lam)
     sc = 1.0 + np.abs(c).max()
+    absA = np.abs(A)
     # quick certificate with DAQP's own multipliers
-    if np.abs(c + A.T @ lam).max() <= 1e-10 * sc and np.all(A @ x - bu <= 1e-10 * (1 + np.abs(bu).max())):
-        rhs = np.where(lam >= 0, bu, bl)
+    res = A.T @ lam
+    res += c
+    if np.abs(res).max() <= 1e-10 * sc and (A @ x - bu - 1e-10 * (absA @ np.abs(x))).max() <= 1e-10:
         used = lam != 0
-        if abs(c @ x + lam[used] @ rhs[used]) <= 1e-10 * (sc + abs(c @ x)):
+        lu = lam[used]
+        rhs = np.where(lu >= 0, bu[used], bl[used])
+        cx = c @ x
+        if abs(cx + lu @ rhs) <= 1e-10 * (sc + abs(cx)):
             return True, x
     lmax = np.abs(lam).max() if lam.size else 0.0
     act = np.flatnonzero(np.abs(lam) > 1e-12 * max(lmax, 1.0))
@@ -135,8 +144,9 @@ def _certify(c, A, bu, bl, x, lam):
     if np.any((la * np.where(upper, 1.0, -1.0) < -1e-12 * sc) & ~eq):
         return False, x
     xp = x + np.linalg.lstsq(Aa, ra - Aa @ x, rcond=None)[0]
-    viol = max(np.max(A @ xp - bu), np.max(bl - A @ xp))
-    if viol > 1e-10 * (1.0 + np.abs(bu[np.abs(bu) < 1e20]).max(initial=0.0)):
+    Ax = A @ xp
+    tol = 1e-10 * (1.0 + absA @ np.abs(xp))
+    if np.any(Ax - bu > tol) or np.any(bl - Ax > tol):
         return False, x
     gap = c @ xp + la @ ra
     if abs(gap) > 1e-10 * (sc + abs(c @ xp)):
@@ -144,7 +154,7 @@ def _certify(c, A, bu, bl, x, lam):
     return True, xp
 
 
-def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None):
+def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None):
     """DAQP LP; an 'optimal' answer is accepted only with a certificate.
 
     DAQP's proximal-point LP iterations can stop slightly short of the optimum
@@ -157,7 +167,7 @@ def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None):
         bl = np.full(bu.shape[0], -_INF)
     x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12, iter_limit=DAQP_LP_ITER_LIMIT)
     if flag == 1 or flag == 2:
-        ok, x = _certify(c, A, bu, bl, x, info["lam"])
+        ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale)
         if not ok:
             return x, 0
     return x, flag
@@ -257,14 +267,18 @@ class RegionLP:
         A[m, :p] = 0.0
         A[m, p] = 1.0
         self.A = A
-        self.bu = np.append(e, rmax)
+        bu = np.empty(m + 1)
+        bu[:m] = e
+        bu[m] = rmax
+        self.bu = bu
+        self.bscale = 1.0 + max(np.abs(e).max(initial=0.0), abs(rmax))
         self.bl = np.full(m + 1, -_INF)
         self.sense = np.zeros(m + 1, dtype=np.intc)
         self.c = np.zeros(p + 1)
         self.c[p] = -1.0
 
     def _solve(self):
-        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl)
+        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl, bscale=self.bscale)
         if flag == 1 or flag == 2:
             return x[:self.p], float(x[self.p])
         if flag == -1:

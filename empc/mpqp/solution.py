@@ -88,6 +88,18 @@ class CriticalRegion:
         object.__setattr__(self, "active", act)
         object.__setattr__(self, "radius", float(self.radius))
 
+    @classmethod
+    def _trusted(cls, E, e, K, k, L, l, active, center, radius):
+        """Construct from the solver's own (finite, consistently shaped) arrays without the checks."""
+        self = object.__new__(cls)
+        for name, v in (("E", E), ("e", e), ("K", K), ("k", k), ("L", L), ("l", l), ("center", center)):
+            v = np.array(v, dtype=float, copy=True)
+            v.setflags(write=False)
+            object.__setattr__(self, name, v)
+        object.__setattr__(self, "active", tuple(active))
+        object.__setattr__(self, "radius", float(radius))
+        return self
+
     def contains(self, theta, tol: float = 1e-9) -> bool:
         """True if ``E θ <= e + tol``."""
         return bool(np.all(self.E @ np.asarray(theta, float) <= self.e + tol))

@@ -72,7 +72,7 @@ class _TimeUp(Exception):
 class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
-    TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only")
+    TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
                  seed: int = 0, tuning: dict | None = None):
@@ -160,17 +160,30 @@ class _Explorer:
         self.sig = sig
         self.M = M
         self.Dbar = Dbar
+        self.Dt = np.ascontiguousarray(Dbar[:, :p])
+        self.d0 = np.ascontiguousarray(Dbar[:, p])
+        self._qp_I = np.eye(n)
+        self._qp_z0 = np.zeros(n)
+        self._qp_bl = np.full(kept.size, -_INF)
+        self._Y0 = np.zeros((0, p + 1))
+        self._all_rows = np.arange(kept.size, dtype=np.intp)
         self.mk = kept.size
         self.G = M @ M.T
         self.RinvMt = Rinv @ M.T
         self.dscale = max(np.abs(Dbar).max() if kept.size else 0.0, 1e-300)
         self.n_zero_rows = int(zero.sum())
         self.n_duplicate_rows = int((~zero).sum() - kept.size)
+        # fixed ray directions for the facet test: 24p + 32 random unit vectors and ±axes
+        Dd = self.rng.standard_normal((24 * p + 32, p))
+        Dd /= np.linalg.norm(Dd, axis=1, keepdims=True)
+        self.ray_dirs = np.ascontiguousarray(np.vstack([Dd, np.eye(p), -np.eye(p)]).T)
         self.cache = {}
         self.cache_order = deque()
         self.n_fallback = 0
         self.n_unresolved = 0
         self.n_qp = 0
+        self.n_boundary_lp = 0
+        self._bnd_A = None
         #: ``time.perf_counter()`` value after which long inner work stops (``None``: no limit)
         self.deadline = None
 
@@ -191,38 +204,35 @@ class _Explorer:
         self.n_qp += 1
         if self.mk == 0:
             return ()
-        d = self.Dbar[:, :self.p] @ t + self.Dbar[:, self.p]
-        bl = np.full(self.mk, -_INF)
-        I = np.eye(self.n)
-        z0 = np.zeros(self.n)
+        d = self.Dt @ t + self.d0
+        I, z0, bl = self._qp_I, self._qp_z0, self._qp_bl
         attempts = []
         if warm:
             sense = np.zeros(self.mk, dtype=np.intc)
             sense[list(warm)] = 1
-            attempts.append((None, sense))
-        attempts.append((None, None))
-        attempts += [(self.rng.permutation(self.mk), None) for _ in range(3)]
-        for perm, sense in attempts:
-            if perm is None:
-                M, dd = self.M, d
+            attempts.append(sense)
+        attempts += [None, "perm", "perm", "perm"]
+        for att in attempts:
+            perm = None
+            if att is None:
+                x, _, flag, info = daqp.solve(I, z0, self.M, d, bl, primal_tol=1e-11)
+            elif isinstance(att, str):
+                perm = self.rng.permutation(self.mk)
+                x, _, flag, info = daqp.solve(I, z0, self.M[perm], d[perm], bl, primal_tol=1e-11)
             else:
-                M, dd = self.M[perm], d[perm]
-            if sense is None:
-                x, _, flag, info = daqp.solve(I, z0, M, dd, bl, primal_tol=1e-11)
-            else:
-                x, _, flag, info = daqp.solve(I, z0, M, dd, bl, sense, primal_tol=1e-11)
+                x, _, flag, info = daqp.solve(I, z0, self.M, d, bl, att, primal_tol=1e-11)
             if flag == -1:
                 return None
             if flag < 0:
                 continue
-            lam = np.asarray(info["lam"])
+            lam = info["lam"]
             if perm is not None:
                 lam_full = np.empty(self.mk)
                 lam_full[perm] = lam
                 lam = lam_full
-            lmax = max(np.abs(lam).max(), 1e-300)
+            lmax = np.abs(lam).max()
             S = np.flatnonzero(lam > 1e-10 * max(lmax, 1e-6 * self.dscale))
-            return tuple(int(i) for i in S)
+            return tuple(S.tolist())
         return self._qp_active_set_ipm(d)
 
     def _qp_active_set_ipm(self, d):
@@ -274,39 +284,49 @@ class _Explorer:
 
     def _region(self, AS):
         p = self.p
-        a = np.array(AS, dtype=np.intp)
-        if a.size > self.n:
+        k = len(AS)
+        if k > self.n:
             return None
-        mask = np.ones(self.mk, bool)
-        mask[a] = False
-        N = np.flatnonzero(mask)
-        if a.size:
-            Gaa = self.G[np.ix_(a, a)]
+        Dbar = self.Dbar
+        if k:
+            a = np.array(AS, dtype=np.intp)
+            Ga = self.G[:, a]
+            Gaa = Ga[a]
             try:
                 Lc = np.linalg.cholesky(Gaa)
             except np.linalg.LinAlgError:
                 return None
-            if np.diag(Lc).min() ** 2 < 1e-10:
+            if Lc.diagonal().min() ** 2 < 1e-10:
                 return None
-            Y = cho_solve((Lc, True), self.Dbar[a])
-            S = self.Dbar[N] - self.G[np.ix_(N, a)] @ Y
+            Y = cho_solve((Lc, True), Dbar[a], check_finite=False)
+            # rows N: slack = d_N - G_Na Y  (E row: -slack_t);  rows a: λ = -Y  (E row: Y_t)
+            S = Dbar - Ga @ Y
+            S[a] = -Y
         else:
-            Y = np.zeros((0, p + 1))
-            S = self.Dbar[N]
-        h = np.empty((self.mk, p))
-        g = np.empty(self.mk)
-        h[a] = Y[:, :p]
-        g[a] = -Y[:, p]
-        h[N] = -S[:, :p]
-        g[N] = S[:, p]
-        nh = np.linalg.norm(h, axis=1)
+            Y = self._Y0
+            S = Dbar
+        h = S[:, :p]                     # E rows are -h / |h|, e = g / |h|
+        g = S[:, p]
+        nh = np.sqrt(np.einsum("ij,ij->i", h, h))
         const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
-        if np.any(g[const] < -1e-9 * self.dscale):
-            return None
-        lab = np.flatnonzero(~const)
-        E = np.vstack([h[lab] / nh[lab, None], self.TE])
-        e = np.concatenate([g[lab] / nh[lab], self.Te])
-        labels = np.concatenate([lab, np.full(self.n_param_rows, -1)])
+        npr = self.n_param_rows
+        if const.any():
+            if np.any(g[const] < -1e-9 * self.dscale):
+                return None
+            lab = np.flatnonzero(~const)
+            h, g, nh = h[lab], g[lab], nh[lab]
+        else:
+            lab = self._all_rows
+        nl = lab.size
+        E = np.empty((nl + npr, p))
+        e = np.empty(nl + npr)
+        np.divide(h, -nh[:, None], out=E[:nl])
+        np.divide(g, nh, out=e[:nl])
+        E[nl:] = self.TE
+        e[nl:] = self.Te
+        labels = np.empty(nl + npr, dtype=np.intp)
+        labels[:nl] = lab
+        labels[nl:] = -1
         rlp = _lp.RegionLP(E, e)
         center, r = rlp.center()
         if r < self.min_radius:
@@ -318,7 +338,10 @@ class _Explorer:
 
     # -------------------------------------------------------------- facets
     def facets(self, data):
-        """Non-redundant rows of a region.  Returns list of (row, group, center, radius)."""
+        """Non-redundant rows of a region: {row: (duplicate group, facet centre, facet radius)}.
+
+        The centre/radius are None for rows known to be facets without an LP.
+        """
         E, e, c = data["E"], data["e"], data["center"]
         p = self.p
         nrow = E.shape[0]
@@ -326,20 +349,15 @@ class _Explorer:
         # cheap filter: rows implied by the box
         cand = np.abs(E).sum(axis=1) > e + 1e-12
         cand[-2 * p:] = True
-        # ray shooting from the Chebyshev centre: the first row a ray hits is a facet
-        ndir = 24 * p + 32
-        Dd = self.rng.standard_normal((ndir, p))
-        Dd = np.vstack([Dd / np.linalg.norm(Dd, axis=1, keepdims=True), np.eye(p), -np.eye(p)])
-        ED = E @ Dd.T                                  # (rows, dirs)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            T = np.where(ED > 1e-14, slack[:, None] / ED, np.inf)
-        hitrows = np.unique(np.argmin(T, axis=0))
         is_hit = np.zeros(nrow, bool)
         if self.tune["ray_shooting"]:
-            is_hit[hitrows] = True
+            # ray shooting from the Chebyshev centre: the first row a ray t = c + s·dir hits
+            # (smallest s_j = slack_j / (E_j·dir) over E_j·dir > 0, i.e. the largest
+            # (E_j·dir) / slack_j, slack_j >= radius > 0) is a facet
+            is_hit[np.argmax((E @ self.ray_dirs) / slack[:, None], axis=0)] = True
         rest = cand & ~is_hit
-        if rest.any() and 2 <= p <= self.qhull_max_p:
-            red, vert, V = self._qhull_redundant(E, slack, data["radius"], rest, data["center"])
+        if 2 <= p <= self.qhull_max_p and rest.any():
+            red, vert, V = self._qhull_redundant(E, slack, data["radius"], cand, rest, c)
             if V is not None:
                 data["vertices"] = V
             rest &= ~red
@@ -347,7 +365,7 @@ class _Explorer:
             # costs a facet-ball LP later, so no LP is spent to confirm it here
             is_hit |= vert & rest
             rest &= ~vert
-        if rest.sum() > 2 * p and self.tune["bounding_box"]:
+        if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
             # bounding box of the region (2p LPs) implies most of the remaining rows
             lo = np.empty(p)
             hi = np.empty(p)
@@ -360,54 +378,64 @@ class _Explorer:
             if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
                 mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
                 rest &= E @ mid + np.abs(E) @ half > e + 1e-12
-        cand = is_hit | rest
-        facet_rows = {}
-        done = np.zeros(nrow, bool)
         hitrows = np.flatnonzero(is_hit)
-        order = list(hitrows) + [j for j in np.flatnonzero(cand) if not is_hit[j]]
-        for j in order:
+        order = np.concatenate([hitrows, np.flatnonzero(rest)])
+        facet_rows = {}
+        if order.size == 0:
+            return facet_rows
+        # rows on the same hyperplane as each candidate (one product for all candidates)
+        same = (E[order] @ E.T > 1 - 1e-10) & (np.abs(e[order][:, None] - e[None, :]) < 1e-10)
+        nhit = hitrows.size
+        done = np.zeros(nrow, bool)
+        rlp = data["rlp"]
+        for q, j in enumerate(order.tolist()):
             if done[j]:
                 continue
             self.tick()
-            dup = np.flatnonzero((E @ E[j] > 1 - 1e-10) & (np.abs(e - e[j]) < 1e-10))
+            dup = same[q].nonzero()[0]
             done[dup] = True
-            if is_hit[j] and len(dup) == 1:
+            if q < nhit and dup.size == 1:
                 facet_rows[j] = (dup, None, None)
                 continue
-            fc, fr = data["rlp"].facet(j, dup)
+            fc, fr = rlp.facet(j, dup)
             if fr > self.tol_facet:
                 facet_rows[j] = (dup, fc, fr)
         return facet_rows
 
-    def _qhull_redundant(self, E, slack, radius, rest, center):
+    def _qhull_redundant(self, E, slack, radius, cand, rest, center):
         """Rows certainly redundant by polar duality (Qhull), a filter before any LP.
 
         With the interior point c and slacks s = e − E c > 0, row j is redundant iff
         its polar point q_j = E_j r / s_j lies in the convex hull of the others.  A row
         is declared redundant only if q_j is not a hull vertex and lies inside every
         hull facet by a margin (1e-7 relative); all other rows go on to the LPs.
+        Only the ``cand`` rows enter the hull: the others are implied by the box,
+        whose rows are among the candidates, so their polar points are inside it.
         """
         from scipy.spatial import ConvexHull, QhullError
-        Q = E * (radius / slack)[:, None]
+        ci = np.flatnonzero(cand)
+        Q = E[ci] * (radius / slack[ci])[:, None]
+        nrow = E.shape[0]
         try:
             hull = ConvexHull(Q)
         except (QhullError, ValueError):
-            z = np.zeros(E.shape[0], bool)
+            z = np.zeros(nrow, bool)
             return z, z, None
-        verts = np.zeros(E.shape[0], bool)
-        verts[hull.vertices] = True
+        verts = np.zeros(nrow, bool)
+        verts[ci[hull.simplices.ravel()]] = True
         eq = hull.equations                              # n·x + o <= 0 inside
-        nn = np.linalg.norm(eq[:, :-1], axis=1)
         # polar facets are primal vertices: t = c − r n / o
         V = None
         if np.all(eq[:, -1] < -1e-12):
             V = center + radius * (-eq[:, :-1] / eq[:, -1:])
-        idx = np.flatnonzero(rest & ~verts)
-        if idx.size == 0:
-            return np.zeros(E.shape[0], bool), verts, V
-        dist = (Q[idx] @ eq[:, :-1].T + eq[:, -1]) / nn   # signed distances, < 0 inside
-        red = np.zeros(E.shape[0], bool)
-        red[idx[dist.max(axis=1) < -1e-7]] = True
+        red = np.zeros(nrow, bool)
+        und = rest & ~verts
+        if not und.any():
+            return red, verts, V
+        idx = np.flatnonzero(und)
+        nn = np.sqrt(np.einsum("ij,ij->i", eq[:, :-1], eq[:, :-1]))
+        dist = (E[idx] * (radius / slack[idx])[:, None]) @ (eq[:, :-1] / nn[:, None]).T + eq[:, -1] / nn
+        red[idx[dist.max(axis=1) < -1e-7]] = True        # signed distances, < 0 inside
         return red, verts, V
 
     def facet_ball(self, data, j, dup):
@@ -424,15 +452,16 @@ class _Explorer:
         neighbours = []
         for j, (dup, fc, fr) in facets.items():
             self.tick()
-            lab = labels[dup]
-            if np.any(lab < 0):
-                continue      # facet of the parameter set Θ
-            if lab.size == 1:
-                i = int(lab[0])
+            if dup.size == 1:
+                i = int(labels[j])
+                if i < 0:
+                    continue      # facet of the parameter set Θ
                 A2 = _toggle(AS, i)
-                if self.is_full(A2):
+                if self.region(A2) is not None:
                     neighbours.append(A2)
                     continue
+            elif (labels[dup] < 0).any():
+                continue
             if fc is None:
                 fc, fr = self.facet_ball(data, j, dup)
                 if fr <= self.tol_facet:
@@ -442,36 +471,72 @@ class _Explorer:
         rows = np.array(sorted(facets), dtype=np.intp)
         return self.record(data, rows), neighbours
 
-    def neighbour_at(self, c, r, nrm, warm=None):
-        """Optimal active set just beyond the facet point c (normal nrm)."""
+    def on_feasible_boundary(self, nrm, off):
+        """True if the hyperplane ``nrm·t = off`` supports the feasible parameter set.
+
+        One LP in (u, t):  max nrm·t  s.t.  M u − D t ≤ d₀,  Θ rows.  The feasible
+        parameter set K is convex, so a facet of a region (a subset of K) has a
+        relative-interior point on ∂K only if its hyperplane supports K, and then the
+        whole facet lies on ∂K.  Returns None if the LP is not certified.
+        """
+        self.n_boundary_lp += 1
+        if self._bnd_A is None:
+            n, p = self.n, self.p
+            ntr = self.TE.shape[0]
+            A = np.zeros((self.mk + ntr, n + p))
+            A[:self.mk, :n] = self.M
+            A[:self.mk, n:] = -self.Dt
+            A[self.mk:, n:] = self.TE
+            self._bnd_A = A
+            self._bnd_bu = np.concatenate([self.d0, self.Te])
+            self._bnd_bl = np.full(A.shape[0], -_INF)
+            self._bnd_sense = np.zeros(A.shape[0], dtype=np.intc)
+            self._bnd_c = np.zeros(n + p)
+        c = self._bnd_c
+        c[self.n:] = -nrm
+        x, flag = _lp._daqp_lp(c, self._bnd_A, self._bnd_bu, self._bnd_sense, bl=self._bnd_bl)
+        if flag != 1 and flag != 2:
+            return None
+        return float(nrm @ x[self.n:]) <= off + 1e-9
+
+    def neighbour_at(self, c, r, nrm, warm=None, off=None):
+        """Optimal active set just beyond the facet point c (normal nrm, offset off)."""
         infeasible = 0
         tries = 0
+        asked = False
+        p = self.p
+        TE, Te = self.TE, self.Te
         for attempt in range(5):
             sc = 10.0 ** (-attempt)
             for _ in range(2):
                 self.tick()
                 tries += 1
-                v = self.rng.standard_normal(self.p)
+                v = self.rng.standard_normal(p)
                 v -= (v @ nrm) * nrm
-                nv = np.linalg.norm(v)
+                nv = np.sqrt(v @ v)
                 t_on = c + (0.3 * r * sc * self.rng.random() / nv) * v if nv > 0 else c.copy()
                 delta = max(0.02 * r * sc, 50 * self.tol_in)
                 t_out = t_on + delta * nrm
-                if np.any(self.TE @ t_out > self.Te + 1e-12):
-                    infeasible += 1
-                    continue
-                S = self.qp_active_set(t_out, warm)
+                if (TE @ t_out - Te).max() > 1e-12:
+                    S = None
+                else:
+                    S = self.qp_active_set(t_out, warm)
                 if S is None:
                     infeasible += 1
+                    if not asked and off is not None and self.tune["boundary_lp"]:
+                        # one LP decides whether the facet is on the boundary of the
+                        # feasible parameter set, instead of trying ever smaller steps
+                        asked = True
+                        if self.on_feasible_boundary(nrm, off):
+                            return "infeasible"
                     continue
                 if S == "failed":
                     continue
                 d2 = self.region(S)
                 if d2 is None:
                     continue
-                v_out = np.max(d2["E"] @ t_out - d2["e"])
-                v_on = np.max(d2["E"] @ t_on - d2["e"])
-                if v_out <= 1e-7 and v_on <= 1e-7:
+                E2, e2 = d2["E"], d2["e"]
+                if (E2 @ t_out - e2).max() <= 1e-7 and (E2 @ t_on - e2).max() <= 1e-7:
                     return S, d2
         if infeasible == tries:
             return "infeasible"
@@ -508,7 +573,7 @@ class _Explorer:
                 c, r = _lp.chebyshev(PEf, Pef, eq_row=nrm, eq_rhs=off)
             if r <= self.tol_facet:
                 continue
-            res = self.neighbour_at(c, r, nrm, data["AS"])
+            res = self.neighbour_at(c, r, nrm, data["AS"], off)
             if res == "infeasible":
                 # the facet lies on the boundary of the feasible parameter set
                 continue
@@ -567,7 +632,7 @@ class _Explorer:
         Lt = -(self.sig[a, None] * Y)
         L = Lt[:, :p] / s
         l = Lt[:, p] - L @ c
-        return (Eth, eth, K, k, L, l, tuple(int(self.kept[i]) for i in a), c + s * data["center"],
+        return (Eth, eth, K, k, L, l, tuple(self.kept[a].tolist()), c + s * data["center"],
                 data["radius"])
 
     # ------------------------------------------------------------ start
@@ -820,8 +885,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         bar.close()
     if max_regions is not None and len(records) > max_regions:
         records = records[:max_regions]
-    regions = tuple(CriticalRegion(E=r[0], e=r[1], K=r[2], k=r[3], L=r[4], l=r[5], active=r[6],
-                                   center=r[7], radius=r[8]) for r in records)
+    regions = tuple(CriticalRegion._trusted(*r) for r in records)
     elapsed = time.perf_counter() - t_start
     stats = dict(seconds=elapsed, regions=len(regions), queued=len(queue),
                  lps_daqp=_lp.LPStats.daqp - lp0[0] + extra[0], lps_highs=_lp.LPStats.highs - lp0[1] + extra[1],
