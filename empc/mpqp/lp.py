@@ -249,6 +249,46 @@ def lp_max(cobj, E, e, eq_row=None, eq_rhs=0.0):
     return None, -np.inf
 
 
+class PolytopeLP:
+    """``max cobj·t`` over one polytope ``{t : E t <= e, eq_row·t = eq_rhs}`` for many objectives.
+
+    The LP matrix is assembled once (the objective changes between calls);
+    same answers as :func:`lp_max`.
+    """
+
+    def __init__(self, E, e, eq_row=None, eq_rhs=0.0):
+        m, p = E.shape
+        k = m + (eq_row is not None)
+        A = np.empty((k, p))
+        A[:m] = E
+        bu = np.empty(k)
+        bu[:m] = e
+        self.sense = np.zeros(k, dtype=np.intc)
+        self.bl = np.full(k, -_INF)
+        if eq_row is not None:
+            A[m] = eq_row
+            bu[m] = eq_rhs
+            self.sense[m] = 5
+            self.bl[m] = eq_rhs
+        self.A, self.bu, self.m = A, bu, m
+        self.eq = eq_row is not None
+
+    def max(self, cobj):
+        x, flag = _daqp_lp(-cobj, self.A, self.bu, self.sense, bl=self.bl)
+        if flag == 1 or flag == 2:
+            return x, float(cobj @ x)
+        if flag == -1:
+            return None, -np.inf
+        m = self.m
+        if self.eq:
+            x, st = _highs_solve(-cobj, self.A[:m], self.bu[:m], A_eq=self.A[m:], b_eq=self.bu[m:])
+        else:
+            x, st = _highs_solve(-cobj, self.A, self.bu)
+        if st == "optimal":
+            return x, float(cobj @ x)
+        return None, -np.inf
+
+
 class RegionLP:
     """Chebyshev LPs of one polytope ``{t : E t <= e}`` and of its facets, built once.
 

@@ -298,7 +298,7 @@ class _Explorer:
                 return None
             if Lc.diagonal().min() ** 2 < 1e-10:
                 return None
-            Y = cho_solve((Lc, True), Dbar[a], check_finite=False)
+            Y = np.linalg.solve(Gaa, Dbar[a])
             # rows N: slack = d_N - G_Na Y  (E row: -slack_t);  rows a: λ = -Y  (E row: Y_t)
             S = Dbar - Ga @ Y
             S[a] = -Y
@@ -350,21 +350,26 @@ class _Explorer:
         cand = np.abs(E).sum(axis=1) > e + 1e-12
         cand[-2 * p:] = True
         is_hit = np.zeros(nrow, bool)
-        if self.tune["ray_shooting"]:
-            # ray shooting from the Chebyshev centre: the first row a ray t = c + s·dir hits
-            # (smallest s_j = slack_j / (E_j·dir) over E_j·dir > 0, i.e. the largest
-            # (E_j·dir) / slack_j, slack_j >= radius > 0) is a facet
-            is_hit[np.argmax((E @ self.ray_dirs) / slack[:, None], axis=0)] = True
-        rest = cand & ~is_hit
-        if 2 <= p <= self.qhull_max_p and rest.any():
+        rest = cand.copy()
+        hull_ok = False
+        if 2 <= p <= self.qhull_max_p:
             red, vert, V = self._qhull_redundant(E, slack, data["radius"], cand, rest, c)
+            hull_ok = V is not None or red.any() or vert.any()
             if V is not None:
                 data["vertices"] = V
             rest &= ~red
             # a polar hull vertex is a facet; treating one wrongly as a facet only
-            # costs a facet-ball LP later, so no LP is spent to confirm it here
+            # adds a row to the region, so no LP is spent to confirm it here
             is_hit |= vert & rest
             rest &= ~vert
+        if self.tune["ray_shooting"] and not hull_ok:
+            # ray shooting from the Chebyshev centre: the first row a ray t = c + s·dir hits
+            # (smallest s_j = slack_j / (E_j·dir) over E_j·dir > 0, i.e. the largest
+            # (E_j·dir) / slack_j, slack_j >= radius > 0) is a facet.  With the polar hull
+            # (p <= 6) every facet is a hull vertex already, so rays only replace it when
+            # Qhull fails or for larger p.
+            is_hit[np.argmax((E @ self.ray_dirs) / slack[:, None], axis=0)] = True
+            rest &= ~is_hit
         if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
             # bounding box of the region (2p LPs) implies most of the remaining rows
             lo = np.empty(p)
@@ -600,12 +605,22 @@ class _Explorer:
             if VF is not None and cand.size:
                 # rows that stay inside at every vertex of the facet cannot cut it
                 mx = (VF @ E2[cand].T - e2[cand]).max(axis=0)
-                cand = cand[mx > -1e-9]
+                keep = mx > -1e-9
+                cand, mx = cand[keep], mx[keep]
             cutE, cute = [], []
-            for k in cand:
+            whole = XE.shape[0] == 0 and VF is not None
+            plp = None
+            for q, k in enumerate(cand):
                 self.tick()
-                # does row k of the neighbour cut this piece of the facet?
-                _, val = _lp.lp_max(E2[k], PEf, Pef, eq_row=nrm, eq_rhs=off)
+                # does row k of the neighbour cut this piece of the facet?  On the whole
+                # facet the maximum of a linear function is its maximum over the facet's
+                # vertices (known from the polar hull); on a split piece it is an LP.
+                if whole:
+                    val = mx[q] + e2[k]
+                else:
+                    if plp is None:
+                        plp = _lp.PolytopeLP(PEf, Pef, eq_row=nrm, eq_rhs=off)
+                    _, val = plp.max(E2[k])
                 if val - e2[k] > 1e-7:          # same tolerance as the acceptance in neighbour_at
                     XEn = np.vstack([XE] + cutE + [-E2[k][None, :]])
                     xen = np.concatenate([xe] + cute + [np.array([-e2[k]])])
