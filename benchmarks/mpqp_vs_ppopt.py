@@ -236,7 +236,7 @@ def main():
 
 ABL_BEGIN = "<!-- ablation-begin -->"
 ABL_END = "<!-- ablation-end -->"
-TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only")
+TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp")
 
 
 def run_ablation(args):

@@ -486,7 +486,7 @@ def test_tuning_switches_do_not_change_the_partition():
     prob = double_integrator(8)
     ref = {r.active for r in solve(prob).regions}
     off = dict(ray_shooting=False, polar_hull=False, bounding_box=False, facet_vertices=False,
-               dual_rows_only=False)
+               dual_rows_only=False, boundary_lp=False)
     sol = solve(prob, tuning=off)
     assert {r.active for r in sol.regions} == ref
     assert sol.stats["lps_daqp"] > solve(prob).stats["lps_daqp"]

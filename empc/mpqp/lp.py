@@ -105,7 +105,7 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     return None, "failed"
 
 
-def _certify(c, A, bu, bl, x, lam, bscale=None):
+def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None):
     """Polish a DAQP LP answer on its active set and certify optimality.
 
     First DAQP's own multipliers are checked: dual residual ``‖c + Aᵀλ‖∞``
@@ -115,11 +115,13 @@ def _certify(c, A, bu, bl, x, lam, bscale=None):
     duality gap below 1e-10 relative.  Otherwise multipliers of the
     (nonzero-λ) active rows are recomputed by least squares, the point is
     projected onto those rows, and the answer is accepted only if it passes the
-    same tests.  (``bscale`` is accepted for backward compatibility and unused.)
+    same tests.  ``absA`` is ``|A|`` if the caller keeps it (``bscale`` is accepted for
+    backward compatibility and unused).
     """
     lam = np.asarray(lam)
     sc = 1.0 + np.abs(c).max()
-    absA = np.abs(A)
+    if absA is None:
+        absA = np.abs(A)
     # quick certificate with DAQP's own multipliers
     res = A.T @ lam
     res += c
@@ -154,7 +156,7 @@ def _certify(c, A, bu, bl, x, lam, bscale=None):
     return True, xp
 
 
-def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None):
+def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None):
     """DAQP LP; an 'optimal' answer is accepted only with a certificate.
 
     DAQP's proximal-point LP iterations can stop slightly short of the optimum
@@ -167,7 +169,7 @@ def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None):
         bl = np.full(bu.shape[0], -_INF)
     x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12, iter_limit=DAQP_LP_ITER_LIMIT)
     if flag == 1 or flag == 2:
-        ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale)
+        ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale, absA)
         if not ok:
             return x, 0
     return x, flag
@@ -307,6 +309,7 @@ class RegionLP:
         A[m, :p] = 0.0
         A[m, p] = 1.0
         self.A = A
+        self.absA = np.abs(A)
         bu = np.empty(m + 1)
         bu[:m] = e
         bu[m] = rmax
@@ -318,7 +321,7 @@ class RegionLP:
         self.c[p] = -1.0
 
     def _solve(self):
-        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl, bscale=self.bscale)
+        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl, absA=self.absA)
         if flag == 1 or flag == 2:
             return x[:self.p], float(x[self.p])
         if flag == -1:
@@ -344,10 +347,12 @@ class RegionLP:
         bl[j] = bu[j]
         sense[j] = 5
         A[j, self.p] = 0.0
+        self.absA[j, self.p] = 0.0
         try:
             return self._solve()
         finally:
             A[j, self.p] = 1.0
+            self.absA[j, self.p] = 1.0
             sense[j] = 0
             bl[j] = -_INF
             bu[dup] = saved

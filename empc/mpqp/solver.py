@@ -34,6 +34,7 @@ once (a hash set of active sets).
 
 from __future__ import annotations
 
+import bisect
 import os
 import time
 import warnings
@@ -417,18 +418,16 @@ class _Explorer:
         Only the ``cand`` rows enter the hull: the others are implied by the box,
         whose rows are among the candidates, so their polar points are inside it.
         """
-        from scipy.spatial import ConvexHull, QhullError
         ci = np.flatnonzero(cand)
         Q = E[ci] * (radius / slack[ci])[:, None]
         nrow = E.shape[0]
         try:
-            hull = ConvexHull(Q)
-        except (QhullError, ValueError):
+            simplices, eq = _convex_hull(Q)                 # eq: n·x + o <= 0 inside
+        except Exception:                                   # Qhull: degenerate / flat input
             z = np.zeros(nrow, bool)
             return z, z, None
         verts = np.zeros(nrow, bool)
-        verts[ci[hull.simplices.ravel()]] = True
-        eq = hull.equations                              # n·x + o <= 0 inside
+        verts[ci[simplices.ravel()]] = True
         # polar facets are primal vertices: t = c − r n / o
         V = None
         if np.all(eq[:, -1] < -1e-12):
@@ -703,12 +702,41 @@ class _Explorer:
 
 
 def _toggle(AS, i):
-    s = set(AS)
-    if i in s:
-        s.remove(i)
-    else:
-        s.add(i)
-    return tuple(sorted(s))
+    """The sorted tuple AS with i removed if present, else inserted."""
+    if i in AS:
+        return tuple(x for x in AS if x != i)
+    k = bisect.bisect_left(AS, i)
+    return AS[:k] + (i,) + AS[k:]
+
+
+def _convex_hull(Q):
+    """(simplices, equations) of the convex hull of the points Q (Qhull, as ConvexHull).
+
+    Calls scipy's Qhull wrapper directly with ConvexHull's own options, which
+    skips ConvexHull's Python bookkeeping (a third of the cost on ~20 points);
+    falls back to ConvexHull if that private interface is not there.
+    """
+    global _QHULL_DIRECT
+    if _QHULL_DIRECT:
+        try:
+            from scipy.spatial import _qhull
+            opts = b"Qx" if Q.shape[1] > 4 else b""
+            qh = _qhull._Qhull(b"i", np.ascontiguousarray(Q, dtype=np.double), opts, required_options=b"Qt")
+        except (ImportError, AttributeError, TypeError):
+            _QHULL_DIRECT = False
+        else:
+            try:
+                qh.triangulate()
+                simplices, _, equations, _, _ = qh.get_simplex_facet_array()
+            finally:
+                qh.close()
+            return simplices, equations
+    from scipy.spatial import ConvexHull
+    hull = ConvexHull(Q)
+    return hull.simplices, hull.equations
+
+
+_QHULL_DIRECT = True
 
 
 def _unique_rows(X, tol):
@@ -766,7 +794,10 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         Region budget; when reached the exploration stops with a warning and
         ``sol.status == "max_regions"`` (the regions found so far are kept).
     time_limit : float, optional
-        Seconds; when exceeded, stops likewise with ``sol.status == "time_limit"``.
+        Wall-clock seconds; when exceeded, stops likewise with ``sol.status == "time_limit"``
+        and an ``IncompleteSolutionWarning``.  Checked inside long inner work too, so the
+        overrun is a fraction of a second; the region being expanded at the limit is not
+        kept (it counts in ``sol.stats["queued"]``).
     progress : bool
         Show a tqdm bar (regions, queue size, rate).
     workers : int
@@ -782,7 +813,8 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     tuning : dict, optional
         Switch individual accelerations off (for benchmarking them), e.g.
         ``{"polar_hull": False}``; keys ``ray_shooting``, ``polar_hull``,
-        ``bounding_box``, ``facet_vertices``, ``dual_rows_only`` (all on by default).
+        ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``
+        (all on by default).
         The result does not depend on them.
 
     Returns
