@@ -252,7 +252,9 @@ def run_ablation(args):
              f"Run {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} by `{cmd.strip()}`: every acceleration of "
              "`empc.mpqp.solve` switched off in turn with `solve(prob, tuning={...: False})`, "
              "same problems, same process, CPU seconds; 'LPs' = DAQP + HiGHS LPs. "
-             "'all off' is the plain algorithm: one LP per undecided row and per dual row.", "",
+             "'all off' is the plain algorithm: one LP per undecided row and per dual row. "
+             "QPs are not counted: `boundary_lp` spends one LP on a facet of the feasible set where "
+             "the plain rule spends up to 10 infeasible QPs.", "",
              "| configuration | " + " | ".join(p[0] for p in probs) + " |",
              "|---|" + "---|" * len(probs)]
     made = [(lab, mk()) for lab, mk in probs]

@@ -187,10 +187,14 @@ class _Explorer:
         self._bnd_A = None
         #: ``time.perf_counter()`` value after which long inner work stops (``None``: no limit)
         self.deadline = None
+        self.stop = None
 
     def tick(self):
-        """Stop (raise ``_TimeUp``) once the deadline has passed; called inside every inner loop."""
+        """Stop (raise ``_TimeUp``) once the deadline has passed or the master asked a pool
+        worker to stop (``self.stop``, a shared flag); called inside every inner loop."""
         if self.deadline is not None and time.perf_counter() > self.deadline:
+            raise _TimeUp
+        if self.stop is not None and self.stop.value:
             raise _TimeUp
 
     # ------------------------------------------------------------ QP oracle
@@ -760,10 +764,11 @@ def _dedupe_rows(E, e):
 _WORKER = None
 
 
-def _worker_init(prob, regularize, min_radius, seed, tuning, deadline):
+def _worker_init(prob, regularize, min_radius, seed, tuning, deadline, stop):
     global _WORKER
     _WORKER = _Explorer(prob, regularize, min_radius, seed, tuning)
     _WORKER.deadline = deadline       # perf_counter is system-wide (CLOCK_MONOTONIC) under fork
+    _WORKER.stop = stop               # shared flag: the master stops the batches in progress
 
 
 def _worker_expand(batch):
@@ -895,8 +900,9 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         import concurrent.futures as cf
         import multiprocessing as mp
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context()
+        stop = ctx.RawValue("b", 0)
         pool = cf.ProcessPoolExecutor(max_workers=int(workers), mp_context=ctx, initializer=_worker_init,
-                                      initargs=(prob, regularize, min_radius, seed, tuning, deadline))
+                                      initargs=(prob, regularize, min_radius, seed, tuning, deadline, stop))
         try:
             pending = set()
             while queue or pending:
@@ -919,15 +925,15 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
                     for rec, nbs in out:
                         absorb(rec, nbs)
                     queue.extend(rest)
-            # batches still running or not started stay queued (their results are not waited for)
+            # batches still running or not started stay queued (their results are not used)
             for fu in pending:
                 queue.extend(fu.batch)
         finally:
-            procs = list((getattr(pool, "_processes", None) or {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in procs:           # this pool's own workers (a batch may still be running)
-                if proc.is_alive():
-                    proc.terminate()
+            # running batches stop at their next check of the flag (within milliseconds), so
+            # the pool shuts down cleanly; killing the workers instead could leave the pool's
+            # manager thread blocked on a half-written result (a hang at interpreter exit)
+            stop.value = 1
+            pool.shutdown(wait=True, cancel_futures=True)
     if bar is not None:
         bar.close()
     if max_regions is not None and len(records) > max_regions:
