@@ -28,6 +28,43 @@ class LPStats:
     highs = 0
 
 
+_HIGHS_QUIET = False
+
+
+def _new_highs():
+    """A silent ``highspy.Highs``.
+
+    HiGHS prints its copyright banner to the C-level stdout in the first
+    constructor call of a process, before any option can switch output off;
+    that one call runs with file descriptor 1 pointed at /dev/null.
+    """
+    global _HIGHS_QUIET
+    if _HIGHS_QUIET:
+        h = highspy.Highs()
+    else:
+        import os
+        import sys
+        try:
+            sys.stdout.flush()
+            saved = os.dup(1)
+        except (OSError, ValueError, AttributeError):
+            saved = None
+        if saved is None:
+            h = highspy.Highs()
+        else:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(devnull, 1)
+                h = highspy.Highs()
+            finally:
+                os.dup2(saved, 1)
+                os.close(saved)
+                os.close(devnull)
+        _HIGHS_QUIET = True
+    h.setOptionValue("output_flag", False)
+    return h
+
+
 def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     """min c'x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub via HiGHS.
 
@@ -40,8 +77,7 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     rl = np.concatenate([np.full(A_ub.shape[0], -highspy.kHighsInf)]
                         + ([b_eq] if A_eq is not None else []))
     ru = np.concatenate([b_ub] + ([b_eq] if A_eq is not None else []))
-    h = highspy.Highs()
-    h.setOptionValue("output_flag", False)
+    h = _new_highs()
     h.setOptionValue("primal_feasibility_tolerance", 1e-10)
     h.setOptionValue("dual_feasibility_tolerance", 1e-10)
     lp = highspy.HighsLp()
@@ -69,21 +105,32 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     return None, "failed"
 
 
-def _certify(c, A, bu, bl, x, lam):
+def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None):
     """Polish a DAQP LP answer on its active set and certify optimality.
 
-    Multipliers of the (nonzero-λ) active rows are recomputed by least squares,
-    the point is projected onto those rows, and the answer is accepted only if
-    the point is primal feasible, the multipliers are dual feasible and the
-    duality gap is below 1e-10 (relative).
+    First DAQP's own multipliers are checked: dual residual ``‖c + Aᵀλ‖∞``
+    below 1e-10 relative to ``1 + ‖c‖∞``, every row feasible to
+    ``1e-10 (1 + |A_i|·|x|)`` (relative to the size of the row's own terms, so
+    rows with a large right-hand side far away do not loosen the test), and a
+    duality gap below 1e-10 relative.  Otherwise multipliers of the
+    (nonzero-λ) active rows are recomputed by least squares, the point is
+    projected onto those rows, and the answer is accepted only if it passes the
+    same tests.  ``absA`` is ``|A|`` if the caller keeps it (``bscale`` is accepted for
+    backward compatibility and unused).
     """
     lam = np.asarray(lam)
     sc = 1.0 + np.abs(c).max()
+    if absA is None:
+        absA = np.abs(A)
     # quick certificate with DAQP's own multipliers
-    if np.abs(c + A.T @ lam).max() <= 1e-10 * sc and np.all(A @ x - bu <= 1e-10 * (1 + np.abs(bu).max())):
-        rhs = np.where(lam >= 0, bu, bl)
+    res = A.T @ lam
+    res += c
+    if np.abs(res).max() <= 1e-10 * sc and (A @ x - bu - 1e-10 * (absA @ np.abs(x))).max() <= 1e-10:
         used = lam != 0
-        if abs(c @ x + lam[used] @ rhs[used]) <= 1e-10 * (sc + abs(c @ x)):
+        lu = lam[used]
+        rhs = np.where(lu >= 0, bu[used], bl[used])
+        cx = c @ x
+        if abs(cx + lu @ rhs) <= 1e-10 * (sc + abs(cx)):
             return True, x
     lmax = np.abs(lam).max() if lam.size else 0.0
     act = np.flatnonzero(np.abs(lam) > 1e-12 * max(lmax, 1.0))
@@ -99,8 +146,9 @@ def _certify(c, A, bu, bl, x, lam):
     if np.any((la * np.where(upper, 1.0, -1.0) < -1e-12 * sc) & ~eq):
         return False, x
     xp = x + np.linalg.lstsq(Aa, ra - Aa @ x, rcond=None)[0]
-    viol = max(np.max(A @ xp - bu), np.max(bl - A @ xp))
-    if viol > 1e-10 * (1.0 + np.abs(bu[np.abs(bu) < 1e20]).max(initial=0.0)):
+    Ax = A @ xp
+    tol = 1e-10 * (1.0 + absA @ np.abs(xp))
+    if np.any(Ax - bu > tol) or np.any(bl - Ax > tol):
         return False, x
     gap = c @ xp + la @ ra
     if abs(gap) > 1e-10 * (sc + abs(c @ xp)):
@@ -108,7 +156,7 @@ def _certify(c, A, bu, bl, x, lam):
     return True, xp
 
 
-def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None):
+def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None):
     """DAQP LP; an 'optimal' answer is accepted only with a certificate.
 
     DAQP's proximal-point LP iterations can stop slightly short of the optimum
@@ -121,7 +169,7 @@ def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None):
         bl = np.full(bu.shape[0], -_INF)
     x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12, iter_limit=DAQP_LP_ITER_LIMIT)
     if flag == 1 or flag == 2:
-        ok, x = _certify(c, A, bu, bl, x, info["lam"])
+        ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale, absA)
         if not ok:
             return x, 0
     return x, flag
@@ -203,6 +251,46 @@ def lp_max(cobj, E, e, eq_row=None, eq_rhs=0.0):
     return None, -np.inf
 
 
+class PolytopeLP:
+    """``max cobj·t`` over one polytope ``{t : E t <= e, eq_row·t = eq_rhs}`` for many objectives.
+
+    The LP matrix is assembled once (the objective changes between calls);
+    same answers as :func:`lp_max`.
+    """
+
+    def __init__(self, E, e, eq_row=None, eq_rhs=0.0):
+        m, p = E.shape
+        k = m + (eq_row is not None)
+        A = np.empty((k, p))
+        A[:m] = E
+        bu = np.empty(k)
+        bu[:m] = e
+        self.sense = np.zeros(k, dtype=np.intc)
+        self.bl = np.full(k, -_INF)
+        if eq_row is not None:
+            A[m] = eq_row
+            bu[m] = eq_rhs
+            self.sense[m] = 5
+            self.bl[m] = eq_rhs
+        self.A, self.bu, self.m = A, bu, m
+        self.eq = eq_row is not None
+
+    def max(self, cobj):
+        x, flag = _daqp_lp(-cobj, self.A, self.bu, self.sense, bl=self.bl)
+        if flag == 1 or flag == 2:
+            return x, float(cobj @ x)
+        if flag == -1:
+            return None, -np.inf
+        m = self.m
+        if self.eq:
+            x, st = _highs_solve(-cobj, self.A[:m], self.bu[:m], A_eq=self.A[m:], b_eq=self.bu[m:])
+        else:
+            x, st = _highs_solve(-cobj, self.A, self.bu)
+        if st == "optimal":
+            return x, float(cobj @ x)
+        return None, -np.inf
+
+
 class RegionLP:
     """Chebyshev LPs of one polytope ``{t : E t <= e}`` and of its facets, built once.
 
@@ -221,14 +309,19 @@ class RegionLP:
         A[m, :p] = 0.0
         A[m, p] = 1.0
         self.A = A
-        self.bu = np.append(e, rmax)
+        self.absA = np.abs(A)
+        bu = np.empty(m + 1)
+        bu[:m] = e
+        bu[m] = rmax
+        self.bu = bu
+        self.bscale = 1.0 + max(np.abs(e).max(initial=0.0), abs(rmax))
         self.bl = np.full(m + 1, -_INF)
         self.sense = np.zeros(m + 1, dtype=np.intc)
         self.c = np.zeros(p + 1)
         self.c[p] = -1.0
 
     def _solve(self):
-        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl)
+        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl, absA=self.absA)
         if flag == 1 or flag == 2:
             return x[:self.p], float(x[self.p])
         if flag == -1:
@@ -254,10 +347,12 @@ class RegionLP:
         bl[j] = bu[j]
         sense[j] = 5
         A[j, self.p] = 0.0
+        self.absA[j, self.p] = 0.0
         try:
             return self._solve()
         finally:
             A[j, self.p] = 1.0
+            self.absA[j, self.p] = 1.0
             sense[j] = 0
             bl[j] = -_INF
             bu[dup] = saved
