@@ -159,22 +159,3 @@ void empc_ctl_u_f32(uint8_t nu, const float32_t *u_unscale, const q31_t *uq, flo
         u[j] = (float32_t)uq[j] * u_unscale[j];
     }
 }
-
-empc_status_t empc_ctl_law_q31(empc_ctl_law_q31_fn law, uint8_t p, uint8_t nu, const float32_t *theta_scale,
-                               const float32_t *u_unscale, const float32_t *theta, float32_t *u,
-                               uint16_t *law_index)
-{
-    q31_t tq[EMPC_CTL_MAX_THETA];
-    q31_t uq[EMPC_CTL_MAX_U];
-    empc_status_t st;
-    if (p > EMPC_CTL_MAX_THETA || nu > EMPC_CTL_MAX_U) {
-        return EMPC_STATUS_BAD_ARG;
-    }
-    st = empc_ctl_theta_q31(p, theta_scale, theta, tq, nu, u, law_index);
-    if (st != EMPC_STATUS_OK) {
-        return st;
-    }
-    st = law(tq, uq, law_index);
-    empc_ctl_u_f32(nu, u_unscale, uq, u);
-    return st;
-}

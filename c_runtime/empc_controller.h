@@ -31,32 +31,20 @@
 /** A phase's law: theta -> saturated u. */
 typedef empc_status_t (*empc_ctl_law_fn)(const float32_t *theta, float32_t *u, uint16_t *law_index);
 
-/** A generated Q31 law (parameter and output in their Q formats). */
-typedef empc_status_t (*empc_ctl_law_q31_fn)(const q31_t *theta, q31_t *u, uint16_t *law_index);
-
 /**
- * @brief Evaluate a Q31 law on a float32 parameter.
+ * @brief A Q31 law on a float32 parameter, in two halves around the generated adapter's direct
+ * call of its law (no function pointer, so the call graph stays acyclic for stack analysis).
  *
- * theta_j is converted to q31 as round(theta_j * theta_scale[j]) (theta_scale = 2^(31-E_j)),
- * saturated to +-(2^31-1) (a parameter that far out is clamped by the law anyway); the output
- * is u_i = U_i * u_unscale[i] (2^(F_i-31)). A NaN or +-Inf parameter gives u = 0 and
- * EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN (the caller substitutes its safe output).
+ * empc_ctl_theta_q31: theta_j is converted to q31 as round(theta_j * theta_scale[j])
+ * (theta_scale = 2^(31-E_j)), saturated to +-(2^31-1) (a parameter that far out is clamped by
+ * the law anyway). A NaN or +-Inf parameter gives u[0..nu) = 0, *law_index = 0xFFFF and
+ * EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN (tq partly written; the caller substitutes its
+ * safe output). empc_ctl_u_f32: u_i = U_i * u_unscale[i] (2^(F_i-31)).
  * Scaling and overflow: theta_scale and u_unscale are powers of two (as generated), so the
  * products are exact in float32 (no double arithmetic: a Cortex-M4F has no double unit); the
  * product is saturated before the conversion to an integer, so the conversion is always
  * defined; rounding is half away from zero as in empc_fixed.h (truncate, then compare the
  * exact fractional part with 1/2).
- */
-empc_status_t empc_ctl_law_q31(empc_ctl_law_q31_fn law, uint8_t p, uint8_t nu, const float32_t *theta_scale,
-                               const float32_t *u_unscale, const float32_t *theta, float32_t *u,
-                               uint16_t *law_index);
-
-/**
- * @brief The two halves of empc_ctl_law_q31, for a generated adapter that calls its Q31 law
- * directly (no function pointer, so the call graph stays acyclic for stack analysis):
- * tq_j = round(theta_j * theta_scale[j]) saturated as above; for a non-finite parameter
- * FALLBACK | MEAS_NAN with u[0..nu) = 0 and *law_index = 0xFFFF (tq partly written);
- * and u_i = uq_i * u_unscale[i].
  */
 empc_status_t empc_ctl_theta_q31(uint8_t p, const float32_t *theta_scale, const float32_t *theta,
                                 q31_t *tq, uint8_t nu, float32_t *u, uint16_t *law_index);

@@ -290,28 +290,18 @@ def deepest_thetas(tree, k: int, recorded: np.ndarray | None = None) -> tuple[np
 def region_centres(design, limit: int | None = None) -> np.ndarray:
     r"""Chebyshev centre of every critical region of ``design.solution`` (physical θ, float32).
 
-    Each region :math:`\{\vartheta : E\vartheta \le e\}` of the scaled mpQP gets the centre of
-    its largest inscribed ball (rows normalised); the scaled centre times ``theta_scale`` is the
-    physical θ. Every region's optimal active set is then exercised once: an online
-    active-set solver's work grows with the active set, so these points probe its worst case
-    as the deepest leaves probe the tree's. Regions thinner than 1e-9 are skipped; with
-    ``limit``, at most that many regions, evenly spread over the solver's order.
+    The solver stores each region's centre (``CriticalRegion.center``, scaled θ) and radius;
+    the centre times ``theta_scale`` is the physical θ. Every region's optimal active set is
+    then exercised once: an online active-set solver's work grows with the active set, so
+    these points probe its worst case as the deepest leaves probe the tree's. Regions with a
+    radius of at most 1e-9 (normalised units) are skipped; with ``limit``, at most that many
+    regions, evenly spread over the solver's order.
     """
-    from .mpqp.lp import chebyshev
-
     regs = list(design.solution.regions)
     if limit is not None and len(regs) > limit:
         regs = [regs[i] for i in np.linspace(0, len(regs) - 1, limit).astype(int)]
-    out = []
-    for reg in regs:
-        E, e = np.asarray(reg.E, float), np.asarray(reg.e, float)
-        nrm = np.linalg.norm(E, axis=1)
-        keep = nrm > 0
-        c, r = chebyshev(E[keep] / nrm[keep, None], e[keep] / nrm[keep], rmax=1.0)
-        if r > 1e-9:
-            out.append(np.asarray(c, float) * design.cmpc.theta_scale)
-    p = len(design.cmpc.theta_names)
-    return np.array(out, np.float32).reshape(-1, p)
+    out = [np.asarray(r.center, float) * design.cmpc.theta_scale for r in regs if r.radius > 1e-9]
+    return np.array(out, np.float32).reshape(-1, len(design.cmpc.theta_names))
 
 
 # ----------------------------------------------------------------------------- C tables
