@@ -19,7 +19,6 @@ import datetime as _dt
 import multiprocessing as mp
 import os
 import platform
-import subprocess
 import sys
 import time
 import traceback

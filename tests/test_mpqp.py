@@ -5,7 +5,6 @@ parameters unless stated otherwise: relative error ≤ 1e-6, no uncovered
 feasible sample, no overlap with different laws.
 """
 
-import warnings
 
 import numpy as np
 import pytest
@@ -124,7 +123,7 @@ def test_double_integrator(N, expected):
     assert len(sol.regions) >= 9
     # each active set once
     assert len({r.active for r in sol.regions}) == len(sol.regions)
-    rep = check(prob, sol)
+    check(prob, sol)
     # unconstrained LQR law near the origin: the region of the empty active set contains 0
     r0 = sol.regions[sol.locate([0.0, 0.0])]
     assert r0.active == ()

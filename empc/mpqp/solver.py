@@ -35,7 +35,6 @@ once (a hash set of active sets).
 from __future__ import annotations
 
 import bisect
-import os
 import time
 import warnings
 from collections import deque
