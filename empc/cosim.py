@@ -59,7 +59,9 @@ class CController:
 
     @property
     def xhat(self) -> np.ndarray:
-        return np.array(self.ffi.unpack(self._state.ctl.xhat, 32), dtype=float)
+        # the estimate is the head of the law's parameter (EMPC_CTL_MAX_X = 32 entries; the
+        # current phase's n_x of them are the estimate)
+        return np.array(self.ffi.unpack(self._state.ctl.theta, 32), dtype=float)
 
     def info(self) -> dict[str, float]:
         return {"phase": float(self.phase), "status": float(self.status), "law": float(self.law_index)}

@@ -379,10 +379,13 @@ empc_status_t run_f32(int which, float x, float *u, uint16_t *law_index)
     t.node_jump = jmp;
     th[0] = x;
     if (which == 4) {  /* the inlined evaluator told a parameter count the table does not have */
-        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 2u);
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 2u, 0u);
     }
-    if (which == 5) {  /* the inlined evaluator with the table's constant p */
-        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u);
+    if (which == 6) {  /* ... or a feasibility row count the table does not have */
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u, 1u);
+    }
+    if (which == 5) {  /* the inlined evaluator with the table's constant p and row count */
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u, 0u);
     }
     return empc_law_eval_f32(&t, th, tc, u, law_index);
 }
@@ -439,10 +442,10 @@ def test_inconsistent_tables_give_the_safe_output_not_a_crash(tmp_path):
         sg = m.lib.run_f32(0, x, ug, li)
         lg = li[0]
         assert m.lib.run_f32(5, x, u, li) == sg and u[0] == ug[0] and li[0] == lg
-    for which in (1, 2, 3, 4):
+    for which in (1, 2, 3, 4, 6):
         assert m.lib.run_f32(which, 0.5, u, li) & (1 << 4)  # EMPC_STATUS_BAD_ARG
         assert u[0] == 0.25 and li[0] == NO_LAW
-        if which == 4:
+        if which in (4, 6):
             continue
         assert m.lib.run_q31(which, 3, uq, li) & (1 << 4)
         assert uq[0] == 5 and li[0] == NO_LAW

@@ -107,7 +107,7 @@ def _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cd
                 obs_mem_len=mem_len(observer), phases=ph, switches=sw, conditions=conds, weights=weights,
                 nu=nu, ny=len(y_names), y_names=list(y_names), u_names=list(u_names), initial=initial,
                 Ts_us=f"{Ts * 1e6:g}", delay=observer.delay if hasattr(observer, "delay") else 0,
-                u_safe=[c_float32(v) for v in np.ravel(u_safe)], max_x=MAX_X, max_u=MAX_U,
+                u_safe=[c_float32(v) for v in np.ravel(u_safe)], max_u=MAX_U,
                 max_theta=MAX_THETA, cdef=cdef)
 
 

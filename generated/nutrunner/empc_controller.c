@@ -17,9 +17,6 @@ empc_status_t empc_ctl_init(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs)
     for (i = 0; i < EMPC_CTL_MAX_U; i++) {
         h->u_prev[i] = 0.0f;
     }
-    for (i = 0; i < EMPC_CTL_MAX_X; i++) {
-        h->xhat[i] = 0.0f;
-    }
     for (i = 0; i < EMPC_CTL_MAX_THETA; i++) {
         h->theta[i] = 0.0f;
     }
@@ -34,21 +31,22 @@ static void empc_ctl_safe(const empc_ctl_t *c, float32_t *u)
     }
 }
 
-/* theta[0 .. nx + nu) = [xhat; u_prev] of the current phase; 0 if it does not fit */
-static int empc_ctl_theta_head(const empc_ctl_t *c, empc_ctl_hdr_t *h)
+/* theta = [xhat; u_prev; r_phase] of `phase` fits in the header (and the estimate in its
+ * first EMPC_CTL_MAX_X entries) */
+static int empc_ctl_fits(const empc_ctl_t *c, uint8_t phase)
 {
-    const uint8_t nx = c->nx[h->phase];
+    const uint8_t nx = c->nx[phase];
+    return nx <= EMPC_CTL_MAX_X && (uint16_t)nx + c->nu + c->n_ref[phase] <= EMPC_CTL_MAX_THETA;
+}
+
+/* theta[nx .. nx + nu) = u_prev; the observer writes xhat into theta[0 .. nx) itself */
+static void empc_ctl_theta_u(const empc_ctl_t *c, empc_ctl_hdr_t *h)
+{
+    float32_t *t = h->theta + c->nx[h->phase];
     uint8_t i;
-    if (nx > EMPC_CTL_MAX_X || (uint16_t)nx + c->nu + c->n_ref[h->phase] > EMPC_CTL_MAX_THETA) {
-        return 0;
-    }
-    for (i = 0; i < nx; i++) {
-        h->theta[i] = h->xhat[i];
-    }
     for (i = 0; i < c->nu; i++) {
-        h->theta[nx + i] = h->u_prev[i];
+        t[i] = h->u_prev[i];
     }
-    return 1;
 }
 
 empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, const float32_t *y,
@@ -60,32 +58,29 @@ empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, c
     if (c == 0 || h == 0 || obs == 0 || y == 0 || u == 0) {
         return EMPC_STATUS_BAD_ARG;
     }
-    if (h->phase >= c->n_phase || c->nx[h->phase] > EMPC_CTL_MAX_X) {
+    if (h->phase >= c->n_phase || !empc_ctl_fits(c, h->phase)) {
         empc_ctl_safe(c, u);
         h->status = EMPC_STATUS_BAD_ARG;
         return h->status;
     }
-    /* 1. observer */
-    st = c->ops.step(obs, y, h->xhat);
-    /* 2. supervisor, on s = [xhat; u_prev], which is also the head of the law's theta */
-    if (!empc_ctl_theta_head(c, h)) {
-        empc_ctl_safe(c, u);
-        h->status = st | EMPC_STATUS_BAD_ARG;
-        return h->status;
-    }
+    /* 1. observer: the estimate goes straight into the head of theta */
+    st = c->ops.step(obs, y, h->theta);
+    /* 2. supervisor, on s = [xhat; u_prev], the head of the law's theta */
+    empc_ctl_theta_u(c, h);
     sw = empc_supervisor_select(c->sup, h->phase, h->theta, h->samples_in_phase);
     if (sw >= 0) {
-        empc_status_t rs = c->ops.reset(obs, (uint8_t)sw, h->xhat);
+        /* the reset maps the estimate in place (and may change its size) */
+        empc_status_t rs = c->ops.reset(obs, (uint8_t)sw, h->theta);
         st |= rs;
         if ((rs & EMPC_STATUS_BAD_ARG) == 0u) {
             h->phase = c->switch_target[sw];
             h->samples_in_phase = 0u;
-            /* the reset changed the estimate (and maybe its size): theta anew */
-            if (!empc_ctl_theta_head(c, h)) {
+            if (h->phase >= c->n_phase || !empc_ctl_fits(c, h->phase)) {
                 empc_ctl_safe(c, u);
                 h->status = st | EMPC_STATUS_BAD_ARG;
                 return h->status;
             }
+            empc_ctl_theta_u(c, h);
         }
     }
     /* 3. law on theta = [xhat; u_prev; r_phase] */

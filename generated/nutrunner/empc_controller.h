@@ -81,8 +81,8 @@ typedef struct {
     uint32_t samples_in_phase;
     empc_status_t status;
     float32_t u_prev[EMPC_CTL_MAX_U];
-    float32_t xhat[EMPC_CTL_MAX_X];
-    float32_t theta[EMPC_CTL_MAX_THETA];
+    float32_t theta[EMPC_CTL_MAX_THETA]; /**< [xhat; u_prev; r] the law used last: the observer
+                                              writes the estimate into its first nx entries */
 } empc_ctl_hdr_t;
 
 /**

@@ -145,6 +145,14 @@ empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *thet
 #define EMPC_LAW_UNROLL_
 #endif
 
+#if defined(__GNUC__)
+/** Branch hint: the condition is almost always false (a parameter outside its box, an
+ *  inconsistent table), so the compiler lays the common path out without a taken branch. */
+#define EMPC_LAW_RARE_(c) __builtin_expect(!!(c), 0)
+#else
+#define EMPC_LAW_RARE_(c) (c)
+#endif
+
 /* Tree walk shared by all formats: test(h) says "left child". Leaves out_leaf at the leaf's
  * law, or at EMPC_LAW_NONE when the tables are inconsistent (an index out of range). Every
  * inner node has node_jump >= 1, so the node number strictly increases and the walk ends
@@ -194,11 +202,14 @@ static inline int empc_law_le_f32_(const float32_t *row, const float32_t *x, uin
 
 /**
  * @brief empc_law_eval_f32 with the parameter count as an argument (see above).
- * @param p  must equal law->n_param (otherwise EMPC_STATUS_BAD_ARG and u_safe)
+ * @param p   must equal law->n_param (otherwise EMPC_STATUS_BAD_ARG and u_safe)
+ * @param nf  must equal law->n_feas (likewise); a compile-time constant lets the compiler
+ *            unroll the feasibility rows too
  */
 static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const float32_t *theta,
                                                 float32_t *theta_c, float32_t *u,
-                                                uint16_t *law_index, const uint16_t p)
+                                                uint16_t *law_index, const uint16_t p,
+                                                const uint16_t nf)
 {
     const uint32_t w = (uint32_t)p + 1u;
     empc_status_t st = EMPC_STATUS_OK;
@@ -207,7 +218,7 @@ static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const
     if (law_index != 0) {
         *law_index = EMPC_LAW_NONE;
     }
-    if (p != law->n_param) {
+    if (EMPC_LAW_RARE_(p != law->n_param || nf != law->n_feas)) {
         for (i = 0u; i < law->n_out; ++i) {
             u[i] = law->u_safe[i];
         }
@@ -218,7 +229,7 @@ static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const
         float32_t v = theta[i];
         /* one comparison pair on the common path; NaN fails both and +-Inf is outside
          * every box, so the non-finite test only runs for values outside the box */
-        if (!(v >= law->theta_min[i] && v <= law->theta_max[i])) {
+        if (EMPC_LAW_RARE_(!(v >= law->theta_min[i] && v <= law->theta_max[i]))) {
             if (v != v || v > FLT_MAX || v < -FLT_MAX) {
                 uint16_t k;
                 for (k = 0u; k < law->n_out; ++k) {
@@ -240,8 +251,9 @@ static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const
         }
         return st | EMPC_STATUS_BAD_ARG;
     }
-    for (i = 0u; i < law->n_feas; ++i) {
-        if (!empc_law_le_f32_(&law->feas[(uint32_t)i * w], theta_c, p)) {
+    EMPC_LAW_UNROLL_
+    for (i = 0u; i < nf; ++i) {
+        if (EMPC_LAW_RARE_(!empc_law_le_f32_(&law->feas[(uint32_t)i * w], theta_c, p))) {
             st |= EMPC_STATUS_FALLBACK;
             break;
         }

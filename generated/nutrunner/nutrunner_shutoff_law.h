@@ -18,6 +18,7 @@
 #define NUTRUNNER_SHUTOFF_LAW_N_OUT 1
 #define NUTRUNNER_SHUTOFF_LAW_N_LAWS 46
 #define NUTRUNNER_SHUTOFF_LAW_DEPTH 15
+#define NUTRUNNER_SHUTOFF_LAW_N_FEAS 4
 empc_status_t nutrunner_shutoff_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index);
 
 #endif /* NUTRUNNER_SHUTOFF_LAW_H */

@@ -18,6 +18,7 @@
 #define NUTRUNNER_TIGHTENING_LAW_N_OUT 1
 #define NUTRUNNER_TIGHTENING_LAW_N_LAWS 67
 #define NUTRUNNER_TIGHTENING_LAW_DEPTH 14
+#define NUTRUNNER_TIGHTENING_LAW_N_FEAS 5
 empc_status_t nutrunner_tightening_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index);
 
 #endif /* NUTRUNNER_TIGHTENING_LAW_H */
