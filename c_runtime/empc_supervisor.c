@@ -34,14 +34,17 @@ int empc_supervisor_select(const empc_supervisor_t *sup, uint8_t phase, const fl
             const empc_condition_t *c = &sup->conditions[sw->first + j];
             if (c->kind == 1u) {
                 holds = empc_compare((float32_t)samples_in_phase, c->op, c->rhs);
-            } else {
+            } else if ((uint16_t)c->first + c->n <= n_s) {
                 const float32_t *w = &sup->weights[c->offset];
+                const float32_t *x = &s[c->first];
                 float32_t acc = 0.0f;
                 uint8_t k;
-                for (k = 0; k < n_s; k++) {
-                    acc += w[k] * s[k];
+                for (k = 0; k < c->n; k++) {
+                    acc += w[k] * x[k];
                 }
                 holds = empc_compare(acc, c->op, c->rhs);
+            } else {
+                holds = 0;
             }
         }
         if (holds) {

@@ -24,11 +24,17 @@ enum {
     EMPC_OP_LT = 3  /**< <  */
 };
 
-/** One condition: linear (kind 0) on s, or a timer (kind 1) on samples in the phase. */
+/** One condition: linear (kind 0) on s, or a timer (kind 1) on samples in the phase.
+ *  A linear condition stores the span of its nonzero weights only: w . s is
+ *  sum_{k < n} weights[offset + k] * s[first + k], accumulated in float32 from +0 in index
+ *  order (the weights outside the span are zero, and leaving their products out changes no
+ *  sum of finite terms). */
 typedef struct {
     uint8_t kind;          /**< 0 linear, 1 timer */
     uint8_t op;            /**< EMPC_OP_* */
-    uint16_t offset;       /**< linear: index of the first weight in the weight table */
+    uint8_t first;         /**< linear: first signal of the span */
+    uint8_t n;             /**< linear: signals in the span (first + n <= n_s) */
+    uint16_t offset;       /**< linear: index of the span's first weight in the weight table */
     float32_t rhs;         /**< right-hand side (timer: in samples) */
 } empc_condition_t;
 
@@ -55,7 +61,8 @@ typedef struct {
  * @param[in] phase             current phase
  * @param[in] s                 signal vector [x_hat; u_prev] of the current phase
  * @param[in] samples_in_phase  samples since the phase was entered
- * @return switch index, or -1 when none fires. A NaN in s makes a linear condition false.
+ * @return switch index, or -1 when none fires. A NaN in the span of a linear condition
+ *         makes it false; so does a span that does not fit in n_s.
  */
 int empc_supervisor_select(const empc_supervisor_t *sup, uint8_t phase, const float32_t *s,
                            uint32_t samples_in_phase);

@@ -78,12 +78,16 @@ def _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cd
                 w = np.concatenate([c.wx, c.wu])
                 if w.size != n_s:
                     raise ValueError(f"switch {s.name!r}: condition {c.text!r} has {w.size} weights, phase needs {n_s}")
-                conds.append(dict(kind=0, op=OP_CODES[c.op], offset=len(weights), rhs=c_float32(c.rhs), text=c.text))
-                weights.extend(c_float32(x) for x in w)
+                # the span of nonzero weights (the runtime leaves the zero products out)
+                nz = np.flatnonzero(w)
+                lo, n = (int(nz[0]), int(nz[-1] - nz[0] + 1)) if nz.size else (0, 0)
+                conds.append(dict(kind=0, op=OP_CODES[c.op], first=lo, n=n, offset=len(weights),
+                                  rhs=c_float32(c.rhs), text=c.text))
+                weights.extend(c_float32(x) for x in w[lo:lo + n])
             else:
                 if c.event != "phase":
                     raise ValueError(f"switch {s.name!r}: timer on {c.event!r}; the controller has time_in_phase only")
-                conds.append(dict(kind=1, op=OP_CODES[c.op], offset=0, rhs=c_float32(c.duration / Ts),
+                conds.append(dict(kind=1, op=OP_CODES[c.op], first=0, n=0, offset=0, rhs=c_float32(c.duration / Ts),
                                   text=c.text))
         if len(conds) - first > 255 or len(weights) > 65535:
             raise ValueError(f"switch {s.name!r}: too many conditions for the supervisor tables")
