@@ -2,7 +2,7 @@
 
 Figures, all from one run:
 
-* **Host time** — a C timing loop (``-O2``, ``clock_gettime(CLOCK_MONOTONIC)`` around every
+* **Host time** — a C timing loop (``-O3``, as the target, ``clock_gettime(CLOCK_MONOTONIC)`` around every
   call) replays readings recorded from closed-loop runs of the compiled controller
   (:func:`record_scenarios`) through ``<name>_step``.
 * **Cortex-M4F instructions** — the controller and ``c_runtime`` cross-compiled with the M4F
@@ -57,7 +57,7 @@ STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror")
 # -fno-tree-loop-distribute-patterns: GCC would turn the runtime's short copy and zeroing
 # loops (a few floats) into calls to newlib-nano's byte-wise memmove/memset, several times
 # slower than the loop itself; the CMake toolchain file sets the same flag
-TARGET_OPT = ("-O2", "-ffunction-sections", "-fdata-sections", "-fno-tree-loop-distribute-patterns")
+TARGET_OPT = ("-O3", "-ffunction-sections", "-fdata-sections", "-fno-tree-loop-distribute-patterns")
 DAQP_VERSION = "0.11.0"
 #: at most this many critical-region centres are driven per phase (evenly spread over the
 #: solver's region order) so a large partition does not make the qemu run long
@@ -963,7 +963,7 @@ def _stats(a) -> dict:
 
 
 def _host_build(tools, sources, includes, exe: Path, defines=(), strict=True, log=None):
-    flags = ["-O2", *(STRICT_FLAGS if strict else ("-std=c99",))]
+    flags = ["-O3", *(STRICT_FLAGS if strict else ("-std=c99",))]
     _run([tools.cc, *flags, *defines, *[f"-I{i}" for i in includes], *[str(s) for s in sources], "-lm",
           "-o", str(exe)], f"host build of {exe.name}", log)
 
