@@ -11,7 +11,7 @@
 empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *theta,
                                 float32_t *theta_c, float32_t *u, uint16_t *law_index)
 {
-    return empc_law_eval_f32_p(law, theta, theta_c, u, law_index, law->n_param, law->n_feas);
+    return empc_law_eval_f32_p(law, theta, theta_c, u, law_index, law->n_param, law->n_feas, 0);
 }
 
 empc_status_t empc_law_eval_q31(const empc_law_q31_t *law, const q31_t *theta,

@@ -177,6 +177,21 @@ empc_status_t empc_law_eval_f32(const empc_law_f32_t *law, const float32_t *thet
         }                                                                               \
     } while (0)
 
+/* The walk over a table whose node arrays are known to be consistent: every inner node's
+ * hyperplane index below n_planes and its children inside the node array, every leaf's law
+ * below n_laws. The generator refuses any other table (empc.codegen.law), so a generated
+ * law walks without an index test per level; same path, same leaf. */
+#define EMPC_LAW_WALK_CHECKED_TABLE_(law, test, out_leaf)                               \
+    do {                                                                                \
+        uint32_t node_ = 0u;                                                            \
+        uint16_t jump_;                                                                 \
+        while ((jump_ = (law)->node_jump[node_]) != 0u) {                               \
+            const uint16_t idx_ = (law)->node_index[node_];                             \
+            node_ += (uint32_t)jump_ + (test(idx_) ? 0u : 1u);                          \
+        }                                                                               \
+        (out_leaf) = (law)->node_index[node_];                                          \
+    } while (0)
+
 /** Dot product of p terms accumulated in float32 in index order, starting from the first
  *  product (0 for p = 0). */
 static inline float32_t empc_law_dot_f32_(const float32_t *row, const float32_t *x, uint16_t p)
@@ -205,11 +220,14 @@ static inline int empc_law_le_f32_(const float32_t *row, const float32_t *x, uin
  * @param p   must equal law->n_param (otherwise EMPC_STATUS_BAD_ARG and u_safe)
  * @param nf  must equal law->n_feas (likewise); a compile-time constant lets the compiler
  *            unroll the feasibility rows too
+ * @param table_checked  nonzero only for a table whose node arrays are consistent (see
+ *            EMPC_LAW_WALK_CHECKED_TABLE_; the generated laws pass 1 for the tables the
+ *            generator checked); 0 tests every index and returns BAD_ARG on a bad one
  */
 static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const float32_t *theta,
                                                 float32_t *theta_c, float32_t *u,
                                                 uint16_t *law_index, const uint16_t p,
-                                                const uint16_t nf)
+                                                const uint16_t nf, const int table_checked)
 {
     const uint32_t w = (uint32_t)p + 1u;
     empc_status_t st = EMPC_STATUS_OK;
@@ -243,7 +261,11 @@ static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const
         theta_c[i] = v;
     }
 #define EMPC_LAW_TEST_F32_(h) empc_law_le_f32_(&law->plane[(uint32_t)(h) * w], theta_c, p)
-    EMPC_LAW_WALK_(law, EMPC_LAW_TEST_F32_, leaf);
+    if (table_checked) {
+        EMPC_LAW_WALK_CHECKED_TABLE_(law, EMPC_LAW_TEST_F32_, leaf);
+    } else {
+        EMPC_LAW_WALK_(law, EMPC_LAW_TEST_F32_, leaf);
+    }
 #undef EMPC_LAW_TEST_F32_
     if (leaf == EMPC_LAW_NONE) {
         for (i = 0u; i < law->n_out; ++i) {

@@ -318,6 +318,26 @@ def test_byte_budget_and_bad_arguments(mpc, tmp_path):
         render_law(mpc.tree, "x", formats=("q31",), fixed=quantise_tree(build_tree(mpc.pwa)))
 
 
+def test_inconsistent_node_arrays_are_refused_by_the_generator(mpc):
+    """The generated walk has no index tests, so the generator must refuse what it relies on."""
+    import dataclasses
+    t = mpc.tree
+    inner = int(np.flatnonzero(t.node_jump > 0)[0])
+    leaf = int(np.flatnonzero(t.node_jump == 0)[0])
+    idx = t.node_index.copy()
+    idx[inner] = t.stats.n_planes
+    with pytest.raises(ValueError, match=rf"inner node {inner} \(hyperplane {t.stats.n_planes}"):
+        render_law(dataclasses.replace(t, node_index=idx), "x")
+    jump = t.node_jump.copy()
+    jump[inner] = t.node_jump.size
+    with pytest.raises(ValueError, match=rf"inner node {inner} .* n_nodes = {t.node_jump.size}"):
+        render_law(dataclasses.replace(t, node_jump=jump), "x")
+    idx = t.node_index.copy()
+    idx[leaf] = t.stats.n_laws
+    with pytest.raises(ValueError, match=rf"leaf node {leaf} has law {t.stats.n_laws}"):
+        render_law(dataclasses.replace(t, node_index=idx), "x")
+
+
 def test_each_build_is_a_fresh_module(mpc, tmp_path):
     a = build_c_law(mpc.tree, tmp_path, "dimpc", formats=("f32",))
     b = build_c_law(mpc.tree, tmp_path, "dimpc", formats=("f32",))
@@ -379,13 +399,13 @@ empc_status_t run_f32(int which, float x, float *u, uint16_t *law_index)
     t.node_jump = jmp;
     th[0] = x;
     if (which == 4) {  /* the inlined evaluator told a parameter count the table does not have */
-        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 2u, 0u);
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 2u, 0u, 0);
     }
     if (which == 6) {  /* ... or a feasibility row count the table does not have */
-        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u, 1u);
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u, 1u, 0);
     }
     if (which == 5) {  /* the inlined evaluator with the table's constant p and row count */
-        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u, 0u);
+        return empc_law_eval_f32_p(&t, th, tc, u, law_index, 1u, 0u, 1);
     }
     return empc_law_eval_f32(&t, th, tc, u, law_index);
 }

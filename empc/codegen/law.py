@@ -68,7 +68,33 @@ def _check(tree, name, formats, fixed):
                     ("n_feas", st.n_feas), ("p", st.p), ("n_u", st.n_u)):
         if v > 0xFFFF:
             raise ValueError(f"tree.{what} = {v} does not fit uint16")
+    _check_nodes(tree)
     return formats, tabs
+
+
+def _check_nodes(tree: LawTree) -> None:
+    """Refuse node arrays the generated walk could leave (it runs without index tests).
+
+    Node ``i`` is a leaf when ``node_jump[i] == 0`` and then needs ``node_index[i] < n_laws``;
+    an inner node needs ``node_index[i] < n_planes`` and both children ``i + node_jump[i]``,
+    ``i + node_jump[i] + 1`` inside the array. Since every jump is at least 1 the walk from
+    node 0 then ends at a leaf, whatever the parameter.
+    """
+    idx, jump = np.asarray(tree.node_index), np.asarray(tree.node_jump)
+    n, n_planes = idx.size, min(tree.stats.n_planes, tree.planes.shape[0])
+    n_laws = min(tree.stats.n_laws, tree.K.shape[0])
+    if n == 0 or jump.size != n:
+        raise ValueError(f"tree: node_index and node_jump must have the same nonzero length, got {n} and {jump.size}")
+    i = np.arange(n)
+    leaf = jump == 0
+    bad = np.flatnonzero(leaf & (idx >= n_laws))
+    if bad.size:
+        raise ValueError(f"tree: leaf node {bad[0]} has law {idx[bad[0]]} >= n_laws = {n_laws}")
+    bad = np.flatnonzero(~leaf & ((idx >= n_planes) | (i + jump + 1 >= n)))
+    if bad.size:
+        k = bad[0]
+        raise ValueError(f"tree: inner node {k} (hyperplane {idx[k]}, jump {jump[k]}) is outside the "
+                         f"tables (n_planes = {n_planes}, n_nodes = {n})")
 
 
 def _f32(v):

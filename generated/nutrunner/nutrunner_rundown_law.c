@@ -74,6 +74,7 @@ static const empc_law_f32_t nutrunner_rundown_law_f32 = {
 empc_status_t nutrunner_rundown_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
 {
     float32_t theta_c[NUTRUNNER_RUNDOWN_LAW_N_PARAM];
+    /* the node arrays were checked by the generator: the walk skips the index tests */
     return empc_law_eval_f32_p(&nutrunner_rundown_law_f32, theta, theta_c, u, law_index, NUTRUNNER_RUNDOWN_LAW_N_PARAM,
-                               NUTRUNNER_RUNDOWN_LAW_N_FEAS);
+                               NUTRUNNER_RUNDOWN_LAW_N_FEAS, 1);
 }
