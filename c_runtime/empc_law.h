@@ -209,6 +209,25 @@ static inline float32_t empc_law_dot_f32_(const float32_t *row, const float32_t 
     return acc;
 }
 
+/** Feasibility row [g | h] of p + 1 floats on a clamped (finite) x: g . x <= h, the dot
+ *  product over the nonzero coefficients only, from +0 in index order. A zero coefficient's
+ *  product is +-0, and adding +-0 changes a partial sum at most in the sign of a zero, which
+ *  no comparison sees: the decision is that of the full dot product. In a generated law the
+ *  rows are constants of the same translation unit and the unrolled loop has constant
+ *  indices, so the compiler drops the zero terms at compile time. */
+static inline int empc_law_feas_le_f32_(const float32_t *row, const float32_t *x, uint16_t p)
+{
+    float32_t acc = 0.0f;
+    uint16_t j;
+    EMPC_LAW_UNROLL_
+    for (j = 0u; j < p; ++j) {
+        if (row[j] != 0.0f) {
+            acc += row[j] * x[j];
+        }
+    }
+    return acc <= row[p];
+}
+
 /** Row [a | b] of p + 1 floats: a . x <= b (false for NaN). */
 static inline int empc_law_le_f32_(const float32_t *row, const float32_t *x, uint16_t p)
 {
@@ -275,7 +294,7 @@ static inline empc_status_t empc_law_eval_f32_p(const empc_law_f32_t *law, const
     }
     EMPC_LAW_UNROLL_
     for (i = 0u; i < nf; ++i) {
-        if (EMPC_LAW_RARE_(!empc_law_le_f32_(&law->feas[(uint32_t)i * w], theta_c, p))) {
+        if (EMPC_LAW_RARE_(!empc_law_feas_le_f32_(&law->feas[(uint32_t)i * w], theta_c, p))) {
             st |= EMPC_STATUS_FALLBACK;
             break;
         }
