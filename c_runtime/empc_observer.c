@@ -303,29 +303,114 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /* ================================================================ float32 */
 
-/* hdr_ok for the float table, written out so that it compiles to a few compares */
-static int table_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
+/* Functions kept out of line: the dense kernels (inlined into their dispatch they would make one
+ * large function with a costly prologue) and the rare paths of input(). */
+#if defined(__GNUC__)
+#define EMPC_NOINLINE __attribute__((noinline))
+#define EMPC_INLINE inline __attribute__((always_inline))
+#else
+#define EMPC_NOINLINE
+#define EMPC_INLINE inline
+#endif
+
+/* Calls after init check only the header against the table (init has checked the table): the
+ * modes and the reset tags must be in range, so a corrupted header can never index outside
+ * the tables. */
+static int hdr_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
 {
-    const uint8_t d = t->delay;
-    const uint8_t nr = t->n_resets;
-    uint8_t j;
-    if (d > EMPC_OBS_MAX_DELAY || t->mem_len < empc_obs_mem_len(TQ_ARGS) ||
-        h->mode >= t->n_modes || h->mode_delayed >= t->n_modes) {
+    const uint32_t d = t->delay;
+    const uint32_t nr = t->n_resets;
+    uint32_t j;
+    if (h->mode >= t->n_modes || h->mode_delayed >= t->n_modes || d > EMPC_OBS_MAX_DELAY) {
         return 0;
     }
     for (j = 0u; j < d; ++j) {
-        if ((uint8_t)((uint8_t)h->tag[j] + 1u) > nr) { /* see hdr_ok */
+        /* -1 -> 0 (none), 0 .. n_resets-1 -> 1 .. n_resets; anything else is larger */
+        if ((uint32_t)((int32_t)h->tag[j] + 1) > nr) {
             return 0;
         }
     }
     return 1;
 }
 
-static void copy_f32(float *dst, const float *src, uint16_t n)
+/* tag[j] = tag[j + 1] for j < n, ascending (as copy_f32) */
+static inline void shift_tags(int8_t *tag, uint32_t n)
 {
-    uint16_t i;
-    for (i = 0u; i < n; ++i) {
-        dst[i] = src[i];
+    for (; n > 8u; --n) {
+        tag[0] = tag[1];
+        ++tag;
+    }
+    switch (n) {
+    case 8u:
+        tag[0] = tag[1];
+        ++tag;
+        /* fall through */
+    case 7u:
+        tag[0] = tag[1];
+        ++tag;
+        /* fall through */
+    case 6u:
+        tag[0] = tag[1];
+        ++tag;
+        /* fall through */
+    case 5u:
+        tag[0] = tag[1];
+        ++tag;
+        /* fall through */
+    case 4u:
+        tag[0] = tag[1];
+        ++tag;
+        /* fall through */
+    case 3u:
+        tag[0] = tag[1];
+        ++tag;
+        /* fall through */
+    case 2u:
+        tag[0] = tag[1];
+        ++tag;
+        /* fall through */
+    case 1u:
+        tag[0] = tag[1];
+        break;
+    default:
+        break;
+    }
+}
+
+/* n floats, ascending (so dst may lie below an overlapping src); up to 8 without a loop (the
+ * runtime's copies are a few floats: a loop pass costs more than the copy) */
+static inline void copy_f32(float *dst, const float *src, uint32_t n)
+{
+    for (; n > 8u; --n) {
+        *dst++ = *src++;
+    }
+    switch (n) {
+    case 8u:
+        *dst++ = *src++;
+        /* fall through */
+    case 7u:
+        *dst++ = *src++;
+        /* fall through */
+    case 6u:
+        *dst++ = *src++;
+        /* fall through */
+    case 5u:
+        *dst++ = *src++;
+        /* fall through */
+    case 4u:
+        *dst++ = *src++;
+        /* fall through */
+    case 3u:
+        *dst++ = *src++;
+        /* fall through */
+    case 2u:
+        *dst++ = *src++;
+        /* fall through */
+    case 1u:
+        *dst = *src;
+        break;
+    default:
+        break;
     }
 }
 
@@ -338,59 +423,79 @@ static void copy_f32(float *dst, const float *src, uint16_t n)
  * empc.observer.reference._mv). A kernel carries K <= 8 rows at once (each a_j, b_j is
  * loaded once, the column's K entries are adjacent; one kernel per K, so no row is padded)
  * but never reassociates a row's sum: the result is bit-identical to a plain row loop.
+ * Each kernel is its own small function, called directly from a switch on the block height
+ * expanded at the caller (no function pointers, no dispatch code around the loops).
  */
-#define EMPC_CM_MAC(K, xv)                                                                  \
+#define EMPC_CM_MAC(K, S, xv)                                                               \
     do {                                                                                    \
         const float x_ = (xv);                                                              \
-        const float *p = M + o;                                                             \
-        s0 += p[0] * x_;                                                                    \
-        if ((K) > 1) { s1 += p[1] * x_; }                                                   \
-        if ((K) > 2) { s2 += p[2] * x_; }                                                   \
-        if ((K) > 3) { s3 += p[3] * x_; }                                                   \
-        if ((K) > 4) { s4 += p[4] * x_; }                                                   \
-        if ((K) > 5) { s5 += p[5] * x_; }                                                   \
-        if ((K) > 6) { s6 += p[6] * x_; }                                                   \
-        if ((K) > 7) { s7 += p[7] * x_; }                                                   \
+        const float *p_ = M + o;                                                            \
+        S##0 += p_[0] * x_;                                                                 \
+        if ((K) > 1) { S##1 += p_[1] * x_; }                                                \
+        if ((K) > 2) { S##2 += p_[2] * x_; }                                                \
+        if ((K) > 3) { S##3 += p_[3] * x_; }                                                \
+        if ((K) > 4) { S##4 += p_[4] * x_; }                                                \
+        if ((K) > 5) { S##5 += p_[5] * x_; }                                                \
+        if ((K) > 6) { S##6 += p_[6] * x_; }                                                \
+        if ((K) > 7) { S##7 += p_[7] * x_; }                                                \
         o += ld;                                                                            \
     } while (0)
 
-#define EMPC_CM_STORE(K, k, sk)                                                             \
+/* n columns of the input v (pointer advanced) */
+#define EMPC_CM_COLS(K, S, v, n)                                                            \
     do {                                                                                    \
-        if ((K) > (k)) {                                                                    \
-            out[k] = (c != 0) ? (sk) + c[k] : (sk);                                         \
+        uint32_t j_;                                                                        \
+        for (j_ = (n); j_ != 0u; --j_) {                                                    \
+            EMPC_CM_MAC(K, S, *(v)++);                                                      \
         }                                                                                   \
     } while (0)
 
+#define EMPC_CM_DECL(S)                                                                     \
+    float S##0 = 0.0f;                                                                      \
+    float S##1 = 0.0f;                                                                      \
+    float S##2 = 0.0f;                                                                      \
+    float S##3 = 0.0f;                                                                      \
+    float S##4 = 0.0f;                                                                      \
+    float S##5 = 0.0f;                                                                      \
+    float S##6 = 0.0f;                                                                      \
+    float S##7 = 0.0f
+
+/* out = S (+ c when c is not NULL: the last addition of each row) */
+#define EMPC_CM_STORE(K, S, c, out)                                                         \
+    do {                                                                                    \
+        if ((c) != 0) {                                                                     \
+            S##0 += (c)[0];                                                                 \
+            if ((K) > 1) { S##1 += (c)[1]; }                                                \
+            if ((K) > 2) { S##2 += (c)[2]; }                                                \
+            if ((K) > 3) { S##3 += (c)[3]; }                                                \
+            if ((K) > 4) { S##4 += (c)[4]; }                                                \
+            if ((K) > 5) { S##5 += (c)[5]; }                                                \
+            if ((K) > 6) { S##6 += (c)[6]; }                                                \
+            if ((K) > 7) { S##7 += (c)[7]; }                                                \
+        }                                                                                   \
+        (out)[0] = S##0;                                                                    \
+        if ((K) > 1) { (out)[1] = S##1; }                                                   \
+        if ((K) > 2) { (out)[2] = S##2; }                                                   \
+        if ((K) > 3) { (out)[3] = S##3; }                                                   \
+        if ((K) > 4) { (out)[4] = S##4; }                                                   \
+        if ((K) > 5) { (out)[5] = S##5; }                                                   \
+        if ((K) > 6) { (out)[6] = S##6; }                                                   \
+        if ((K) > 7) { (out)[7] = S##7; }                                                   \
+    } while (0)
+
 /* rows 0 .. K-1 of a block (M, c, out already offset to the block's first row; ld = the
- * operator's row count, the column stride) */
+ * operator's row count, the column stride); c may be NULL, b is not read when nb = 0 */
 #define EMPC_CM_KERNEL(NAME, K)                                                             \
-    static void NAME(const float *M, uint8_t ld, const float *a, uint8_t na, const float *b, \
-                     uint8_t nb, const float *c, float *out)                                \
+    static EMPC_NOINLINE void NAME(const float *M, uint32_t ld, const float *a, uint32_t na, \
+                                   const float *b, uint32_t nb, const float *c, float *out) \
     {                                                                                       \
         uint32_t o = 0u; /* offset of the column: a pointer never steps past the table */  \
-        float s0 = 0.0f;                                                                    \
-        float s1 = 0.0f;                                                                    \
-        float s2 = 0.0f;                                                                    \
-        float s3 = 0.0f;                                                                    \
-        float s4 = 0.0f;                                                                    \
-        float s5 = 0.0f;                                                                    \
-        float s6 = 0.0f;                                                                    \
-        float s7 = 0.0f;                                                                    \
-        uint8_t j;                                                                          \
-        for (j = 0u; j < na; ++j) {                                                         \
-            EMPC_CM_MAC(K, a[j]);                                                           \
+        EMPC_CM_DECL(s);                                                                    \
+        EMPC_CM_COLS(K, s, a, na);                                                          \
+        if (nb != 0u) {                                                                     \
+            EMPC_CM_COLS(K, s, b, nb);                                                      \
         }                                                                                   \
-        for (j = 0u; j < nb; ++j) {                                                         \
-            EMPC_CM_MAC(K, b[j]);                                                           \
-        }                                                                                   \
-        EMPC_CM_STORE(K, 0, s0);                                                            \
-        EMPC_CM_STORE(K, 1, s1);                                                            \
-        EMPC_CM_STORE(K, 2, s2);                                                            \
-        EMPC_CM_STORE(K, 3, s3);                                                            \
-        EMPC_CM_STORE(K, 4, s4);                                                            \
-        EMPC_CM_STORE(K, 5, s5);                                                            \
-        EMPC_CM_STORE(K, 6, s6);                                                            \
-        EMPC_CM_STORE(K, 7, s7);                                                            \
+        EMPC_CM_STORE(K, s, c, out);                                                        \
     }
 
 EMPC_CM_KERNEL(cm_rows1, 1)
@@ -402,91 +507,267 @@ EMPC_CM_KERNEL(cm_rows6, 6)
 EMPC_CM_KERNEL(cm_rows7, 7)
 EMPC_CM_KERNEL(cm_rows8, 8)
 
-/* out (n rows) = M [a; b] + c, M column-major (n rows); c (n entries) may be NULL, b unused
- * when nb = 0. out must not alias a, b or M (it may be c). */
-static void cm_f32(uint8_t n, const float *M, const float *a, uint8_t na, const float *b,
-                   uint8_t nb, const float *c, float *out)
+/* the kernel of n rows, 1 <= n <= 8, expanded at the caller (direct calls: the runtime has no
+ * function pointers) */
+static EMPC_INLINE void cm_rows(uint32_t n, const float *M, uint32_t ld, const float *a,
+                                uint32_t na, const float *b, uint32_t nb, const float *c,
+                                float *out)
 {
-    uint8_t i = 0u;
-    for (; (uint8_t)(n - i) >= 8u; i = (uint8_t)(i + 8u)) {
-        cm_rows8(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
-    }
-    switch ((uint8_t)(n - i)) {
-    case 7u:
-        cm_rows7(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
-        break;
-    case 6u:
-        cm_rows6(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
-        break;
-    case 5u:
-        cm_rows5(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
-        break;
-    case 4u:
-        cm_rows4(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
-        break;
-    case 3u:
-        cm_rows3(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+    switch (n) {
+    case 1u:
+        cm_rows1(M, ld, a, na, b, nb, c, out);
         break;
     case 2u:
-        cm_rows2(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+        cm_rows2(M, ld, a, na, b, nb, c, out);
         break;
-    case 1u:
-        cm_rows1(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
+    case 3u:
+        cm_rows3(M, ld, a, na, b, nb, c, out);
+        break;
+    case 4u:
+        cm_rows4(M, ld, a, na, b, nb, c, out);
+        break;
+    case 5u:
+        cm_rows5(M, ld, a, na, b, nb, c, out);
+        break;
+    case 6u:
+        cm_rows6(M, ld, a, na, b, nb, c, out);
+        break;
+    case 7u:
+        cm_rows7(M, ld, a, na, b, nb, c, out);
+        break;
+    case 8u:
+        cm_rows8(M, ld, a, na, b, nb, c, out);
         break;
     default:
         break;
     }
 }
 
-/* Sparse operator: out = 0, then out[row[k]] += v[k] a[col[k]] for the n_a entries of A,
- * out[row[k]] += v[k] b[col[k]] for the n_b entries of B, out[crow[k]] += cv[k] for the
- * nonzero constants. Entries are sorted by row, then column, A before B, so each row is the
- * sequential sum ((0 + A_i.. a..) + B_i.. b..) + c_i of the dense rows with the exact zeros
- * left out (as empc.observer.reference._mv_sparse). out must not alias a or b. */
-static void sp_f32(const empc_sparse_f32_t *op, const float *a, const float *b, float *out)
+/* rows in blocks of 8 and the rest (n > 8) */
+static EMPC_NOINLINE void cm_blocks(uint32_t n, const float *M, const float *a, uint32_t na,
+                                    const float *b, uint32_t nb, const float *c, float *out)
 {
-    const uint8_t *row = op->row;
-    const uint8_t *col = op->col;
-    const float *v = op->v;
-    uint8_t k;
-    for (k = 0u; k < op->n_out; ++k) {
-        out[k] = 0.0f;
+    uint32_t i = 0u;
+    for (; n - i > 8u; i += 8u) {
+        cm_rows8(M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
     }
-    for (k = op->n_a; k != 0u; --k) {
-        out[*row++] += *v++ * a[*col++];
+    if (n != i) {
+        cm_rows(n - i, M + i, n, a, na, b, nb, (c != 0) ? c + i : c, out + i);
     }
-    for (k = op->n_b; k != 0u; --k) {
-        out[*row++] += *v++ * b[*col++];
+}
+
+/* out (n rows) = M [a; b] + c, M column-major (n rows); c (n entries) may be NULL, b unused
+ * when nb = 0. out must not alias a, b or M (it may be c). */
+static EMPC_INLINE void cm_f32(uint32_t n, const float *M, const float *a, uint32_t na,
+                               const float *b, uint32_t nb, const float *c, float *out)
+{
+    if (n - 1u < 8u) {
+        cm_rows(n, M, n, a, na, b, nb, c, out);
+    } else {
+        cm_blocks(n, M, a, na, b, nb, c, out);
     }
-    for (k = 0u; k < op->n_c; ++k) {
-        out[op->crow[k]] += op->cv[k];
+}
+
+/* Two operators with the same row count ld and the same inputs, in one pass over the columns:
+ * outA = A [a; b_0 .. b_(nbA-1)] + cA and outB = B [a; b_0 .. b_(nbB-1)] + cB, nbB <= nbA
+ * (each row as in cm_f32). */
+typedef struct {
+    const float *A;
+    const float *B;
+    const float *cA;
+    const float *cB;
+    float *outA;
+    float *outB;
+    uint32_t nbA;
+    uint32_t nbB;
+} cm2_job_t;
+
+#define EMPC_CM2_MAC(K, xv)                                                                 \
+    do {                                                                                    \
+        const float x_ = (xv);                                                              \
+        const float *p_ = M + o;                                                            \
+        const float *q_ = B + o;                                                            \
+        s0 += p_[0] * x_;                                                                   \
+        t0 += q_[0] * x_;                                                                   \
+        if ((K) > 1) { s1 += p_[1] * x_; t1 += q_[1] * x_; }                                \
+        if ((K) > 2) { s2 += p_[2] * x_; t2 += q_[2] * x_; }                                \
+        if ((K) > 3) { s3 += p_[3] * x_; t3 += q_[3] * x_; }                                \
+        if ((K) > 4) { s4 += p_[4] * x_; t4 += q_[4] * x_; }                                \
+        if ((K) > 5) { s5 += p_[5] * x_; t5 += q_[5] * x_; }                                \
+        if ((K) > 6) { s6 += p_[6] * x_; t6 += q_[6] * x_; }                                \
+        if ((K) > 7) { s7 += p_[7] * x_; t7 += q_[7] * x_; }                                \
+        o += ld;                                                                            \
+    } while (0)
+
+/* rows 0 .. K-1 of both operators (pointers of the job offset by i) */
+#define EMPC_CM2_KERNEL(NAME, K)                                                            \
+    static EMPC_NOINLINE void NAME(const cm2_job_t *jb, uint32_t i, uint32_t ld, const float *a,          \
+                     uint32_t na, const float *b)                                           \
+    {                                                                                       \
+        const float *M = jb->A + i;                                                         \
+        const float *B = jb->B + i;                                                         \
+        uint32_t o = 0u;                                                                    \
+        uint32_t j;                                                                         \
+        EMPC_CM_DECL(s);                                                                    \
+        EMPC_CM_DECL(t);                                                                    \
+        for (j = na; j != 0u; --j) {                                                        \
+            EMPC_CM2_MAC(K, *a++);                                                          \
+        }                                                                                   \
+        for (j = jb->nbB; j != 0u; --j) {                                                   \
+            EMPC_CM2_MAC(K, *b++);                                                          \
+        }                                                                                   \
+        EMPC_CM_COLS(K, s, b, jb->nbA - jb->nbB);                                           \
+        EMPC_CM_STORE(K, s, (jb->cA != 0) ? jb->cA + i : jb->cA, jb->outA + i);            \
+        EMPC_CM_STORE(K, t, (jb->cB != 0) ? jb->cB + i : jb->cB, jb->outB + i);            \
     }
+
+EMPC_CM2_KERNEL(cm2_rows1, 1)
+EMPC_CM2_KERNEL(cm2_rows2, 2)
+EMPC_CM2_KERNEL(cm2_rows3, 3)
+EMPC_CM2_KERNEL(cm2_rows4, 4)
+EMPC_CM2_KERNEL(cm2_rows5, 5)
+EMPC_CM2_KERNEL(cm2_rows6, 6)
+EMPC_CM2_KERNEL(cm2_rows7, 7)
+EMPC_CM2_KERNEL(cm2_rows8, 8)
+
+/* the fused kernel of n rows, 1 <= n <= 8 */
+static EMPC_INLINE void cm2_rows(uint32_t n, const cm2_job_t *jb, uint32_t i, uint32_t ld,
+                            const float *a, uint32_t na, const float *b)
+{
+    switch (n) {
+    case 1u:
+        cm2_rows1(jb, i, ld, a, na, b);
+        break;
+    case 2u:
+        cm2_rows2(jb, i, ld, a, na, b);
+        break;
+    case 3u:
+        cm2_rows3(jb, i, ld, a, na, b);
+        break;
+    case 4u:
+        cm2_rows4(jb, i, ld, a, na, b);
+        break;
+    case 5u:
+        cm2_rows5(jb, i, ld, a, na, b);
+        break;
+    case 6u:
+        cm2_rows6(jb, i, ld, a, na, b);
+        break;
+    case 7u:
+        cm2_rows7(jb, i, ld, a, na, b);
+        break;
+    case 8u:
+        cm2_rows8(jb, i, ld, a, na, b);
+        break;
+    default:
+        break;
+    }
+}
+
+/* the job (n rows each) in blocks of at most 8 rows; outA, outB must not alias a, b, A, B */
+static EMPC_INLINE void cm2_f32(const cm2_job_t *jb, uint32_t n, const float *a, uint32_t na,
+                                const float *b)
+{
+    uint32_t i = 0u;
+    if (n - 1u < 8u) {
+        cm2_rows(n, jb, 0u, n, a, na, b);
+        return;
+    }
+    for (; n - i > 8u; i += 8u) {
+        cm2_rows8(jb, i, n, a, na, b);
+    }
+    if (n != i) {
+        cm2_rows(n - i, jb, i, n, a, na, b);
+    }
+}
+
+/* offset of the delay operator of L samples in M: those of 1 .. L-1 come first,
+ * sum_{l<L} nx (nx + l nu) floats */
+static uint32_t op_offset(uint32_t nx, uint32_t nu, uint32_t len)
+{
+    const uint32_t l1 = len - 1u;
+    return nx * (l1 * nx + (l1 * len / 2u) * nu);
 }
 
 /* x_out = Phi^L x + sum_{i<L} Phi^(L-1-i) (Gamma u_i + gamma) of mode m, as the one operator
  * [P_L W_L] [x; u_0; ...; u_(L-1)] + c_L (column-major, see empc_obs_mode_f32_t). 1 <= L <= dd. */
-static void segment_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t *m, uint8_t len,
+static void segment_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t *m, uint32_t len,
                         const float *x, const float *u, float *out)
 {
-    const uint8_t nx = m->nx;
-    /* operator L starts after those of 1 .. L-1: sum_{l<L} nx (nx + l nu) floats */
-    const uint32_t l1 = (uint32_t)len - 1u;
-    const uint32_t off = (uint32_t)nx * (l1 * nx + (l1 * len / 2u) * t->nu);
-    cm_f32(nx, m->M + off, x, nx, u, (uint8_t)(len * t->nu),
-           (m->c != 0) ? m->c + l1 * nx : m->c, out);
+    const uint32_t nx = m->nx;
+    cm_f32(nx, m->M + op_offset(nx, t->nu, len), x, nx, u, len * t->nu,
+           (m->c != 0) ? m->c + (len - 1u) * nx : m->c, out);
 }
 
-/* Reset r on (x, e) (x: the source mode's state): one sparse operator for both maps,
- * [x+; off] = [R Re; E Ee] [x; e] + [r; s] into xo (nt + ny values), then e += off. */
+/* segment_f32 of len samples into out and of one sample (the delayed filter's next prior)
+ * into out1, in one pass when len > 1 */
+static EMPC_INLINE void segment2_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t *m, uint32_t len,
+                         const float *x, const float *u, float *out, float *out1)
+{
+    const uint32_t nx = m->nx;
+    cm2_job_t jb;
+    if (len == 1u) {
+        segment_f32(t, m, 1u, x, u, out1);
+        copy_f32(out, out1, nx);
+        return;
+    }
+    jb.A = m->M + op_offset(nx, t->nu, len);
+    jb.B = m->M;
+    jb.cA = (m->c != 0) ? m->c + (len - 1u) * nx : m->c;
+    jb.cB = m->c;
+    jb.outA = out;
+    jb.outB = out1;
+    jb.nbA = len * t->nu;
+    jb.nbB = t->nu;
+    cm2_f32(&jb, nx, x, nx, u);
+}
+
+/* Reset r on (x, e) (x: the source mode's state) into xo (the target's x+) and e (updated in
+ * place: e += off); tmp (ny values) holds the offsets. xo and tmp must not alias x or e. The
+ * indices are those init checked (see empc_sparse_f32_t). */
 static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
-                               float *xo)
+                               float *xo, float *tmp)
 {
     const empc_obs_reset_f32_t *rs = &t->resets[r];
-    const float *off = xo + t->modes[rs->target].nx;
-    uint8_t j;
-    sp_f32(&rs->op, x, e, xo);
-    for (j = 0u; j < t->ny; ++j) {
-        e[j] += off[j];
+    const empc_sparse_f32_t *op = &rs->op;
+    const uint8_t *p = op->copy;
+    const uint8_t *col = op->col;
+    const float *v = op->v;
+    const uint32_t n_row = op->n_row;
+    const uint32_t n_x_rows = n_row - op->n_off;
+    uint32_t k;
+    for (k = op->n_copy_x; k != 0u; --k, p += 2) {
+        xo[p[0]] = x[p[1]];
+    }
+    for (k = op->n_copy_e; k != 0u; --k, p += 2) {
+        xo[p[0]] = e[p[1]];
+    }
+    p = op->row;
+    for (k = 0u; k < n_row; ++k, p += 4) {
+        float acc = 0.0f;
+        uint32_t n;
+        for (n = p[1]; n != 0u; --n) {
+            acc += *v++ * x[*col++];
+        }
+        for (n = p[2]; n != 0u; --n) {
+            acc += *v++ * e[*col++];
+        }
+        if (p[3] != 0u) {
+            acc += *v++;
+        }
+        /* x+ rows into xo; the offsets read the old e too: into tmp, e += off after */
+        if (k < n_x_rows) {
+            xo[p[0]] = acc;
+        } else {
+            tmp[k - n_x_rows] = acc;
+        }
+    }
+    if (op->n_off != 0u) {
+        const uint32_t nt = t->modes[rs->target].nx;
+        p = op->row + 4u * n_x_rows;
+        for (k = 0u; k < op->n_off; ++k, p += 4) {
+            e[p[0] - nt] += tmp[k];
+        }
     }
     return rs->target;
 }
@@ -496,12 +777,39 @@ static int is_finite_f32(float v)
     return v == v && v <= FLT_MAX && v >= -FLT_MAX;
 }
 
+/* the table checks of init: sizes, layout, the modes' sizes and the resets' modes (the
+ * operators' contents, like the dense tables' sizes, are the generator's: not checked) */
+static int table_f32_ok(const empc_obs_f32_table_t *t)
+{
+    const obs_layout_t LY = obs_layout(TQ_ARGS);
+    uint32_t q;
+    if (t->delay > EMPC_OBS_MAX_DELAY || t->mem_len < LY.len || t->n_modes == 0u ||
+        t->at.ub != LY.ub || t->at.e != LY.e || t->at.en != LY.en || t->at.w1 != LY.w1 ||
+        t->at.w2 != LY.w2 || t->at.xn != LY.xn) {
+        return 0;
+    }
+    for (q = 0u; q < t->n_modes; ++q) {
+        const empc_obs_mode_f32_t *m = &t->modes[q];
+        if (m->nx > t->nx_max || (m->nd != 0u && (m->nd != t->nu || t->delay == 0u))) {
+            return 0;
+        }
+    }
+    for (q = 0u; q < t->n_resets; ++q) {
+        const empc_obs_reset_f32_t *rs = &t->resets[q];
+        if (rs->source >= t->n_modes || rs->target >= t->n_modes ||
+            rs->op.n_x != t->modes[rs->source].nx || rs->op.n_off > rs->op.n_row ||
+            (rs->G != 0 && (t->delay == 0u || rs->Q == 0 || rs->n_goff > t->ny))) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
 empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 uint8_t mode)
 {
-    uint16_t i;
-    if (mode >= t->n_modes || t->delay > EMPC_OBS_MAX_DELAY ||
-        t->mem_len < empc_obs_mem_len(TQ_ARGS)) {
+    uint32_t i;
+    if (mode >= t->n_modes || !table_f32_ok(t)) {
         return EMPC_STATUS_BAD_ARG;
     }
     h->mode = mode;
@@ -520,8 +828,7 @@ empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
 empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                const float *x, const float *e)
 {
-    const obs_layout_t LY = obs_layout(TQ_ARGS);
-    if (!table_f32_ok(t, h)) {
+    if (!hdr_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
     if (h->mode != h->mode_delayed) {
@@ -529,53 +836,154 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
     }
     h->cached = 0u;
     if (x != 0) {
-        copy_f32(mem + LY.xp, x, t->modes[h->mode].nx);
-        copy_f32(mem + LY.xc, x, t->modes[h->mode].nx);
+        copy_f32(mem, x, t->modes[h->mode].nx);
+        copy_f32(mem + t->nx_max, x, t->modes[h->mode].nx);
     }
     if (e != 0) {
-        copy_f32(mem + LY.e, e, t->ny);
-        copy_f32(mem + LY.en, e, t->ny);
+        copy_f32(mem + t->at.e, e, t->ny);
+        copy_f32(mem + t->at.en, e, t->ny);
     }
     return EMPC_STATUS_OK;
 }
 
+/* en += O_j [xc; u] + o_j on the offset channels of reset rs (only the nonzero coefficients of
+ * O_j are stored; the constant is added when it is not zero) */
+static void window_offsets_f32(const empc_obs_reset_f32_t *rs, uint32_t ns, uint32_t j,
+                               const float *xc, const float *ub, float *en)
+{
+    const uint8_t *n = rs->goff_n;
+    const uint8_t *col = rs->goff_col;
+    const float *v = rs->goff;
+    uint32_t k;
+    /* skip the rows of the blocks before j */
+    for (k = j * rs->n_goff; k != 0u; --k) {
+        col += *n;
+        v += (uint32_t)*n++ + 1u;
+    }
+    for (k = 0u; k < rs->n_goff; ++k) {
+        float acc = 0.0f;
+        uint32_t i;
+        for (i = *n++; i != 0u; --i) {
+            const uint32_t c = *col++;
+            acc += *v++ * ((c < ns) ? xc[c] : ub[c - ns]);
+        }
+        if (*v != 0.0f) {
+            acc += *v;
+        }
+        ++v;
+        en[rs->goff_ch[k]] += acc;
+    }
+}
+
+/* The window whose only tag is reset r (after buffered input j) with its precomputed operator:
+ * xhat = G_j [xc; u] + g_j and e_now = e + O_j [xc; u] + o_j. In the same pass the delayed
+ * filter's next prior into xn: before the reset (cached = 1), or for j = 0 with it (Q, and the
+ * offsets: cached = 2). en holds e on entry. */
+static void composed_window_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+                                float *xhat, uint32_t r, uint32_t j)
+{
+    const empc_obs_reset_f32_t *rs = &t->resets[r];
+    const empc_obs_mode_f32_t *m = &t->modes[h->mode_delayed];
+    const uint32_t ns = m->nx;
+    const uint32_t nt = t->modes[rs->target].nx;
+    const uint32_t nb = (uint32_t)t->delay * t->nu;
+    const float *xc = mem + t->nx_max;
+    const float *ub = mem + t->at.ub;
+    float *xn = mem + t->at.xn;
+    const float *G = rs->G + j * nt * (ns + nb);
+    const float *g = (rs->g != 0) ? rs->g + j * nt : rs->g;
+    if (j == 0u || nt == ns) {
+        cm2_job_t jb;
+        jb.A = G;
+        jb.B = (j == 0u) ? rs->Q : m->M;
+        jb.cA = g;
+        jb.cB = (j == 0u) ? rs->q : m->c;
+        jb.outA = xhat;
+        jb.outB = xn;
+        jb.nbA = nb;
+        jb.nbB = t->nu;
+        cm2_f32(&jb, nt, xc, ns, ub);
+    } else {
+        cm_f32(nt, G, xc, ns, ub, nb, g, xhat);
+        segment_f32(t, m, 1u, xc, ub, xn);
+    }
+    window_offsets_f32(rs, ns, j, xc, ub, mem + t->at.en);
+    if (j == 0u) {
+        copy_f32(xn + t->nx_max, mem + t->at.en, t->ny);
+        h->cached = 2u;
+    } else {
+        h->cached = 1u;
+    }
+}
+
 /* Prediction over the delay from xc (mode h->mode_delayed): one operator per run of inputs
  * without a reset tag, the tagged reset after each run (at most d runs; one when no tag is in
- * the window); e_now starts as e. Leaves the current estimate in xhat. */
+ * the window); e_now starts as e. Leaves the current estimate in xhat. The first run is
+ * computed together with the delayed filter's next prior Phi xc + Gamma u_(k-d) + gamma (the
+ * one-step operator on the same data), which it leaves in xn for input(): cached = 1; when
+ * the first run is that one step (a tag after the oldest input), xn holds it with the reset
+ * applied, and the offsets after it: cached = 2. */
 static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem, float *xhat)
 {
-    const obs_layout_t LY = obs_layout(TQ_ARGS);
-    const float *ub = mem + LY.ub;
-    float *en = mem + LY.en;
-    float *w1 = mem + LY.w1;
-    float *w2 = mem + LY.w2;
-    const float *src = mem + LY.xc;
-    const uint8_t d = t->delay;
-    uint8_t q = h->mode_delayed;
-    uint8_t pos = 0u;
-    copy_f32(en, mem + LY.e, t->ny);
+    const uint32_t d = t->delay;
+    const uint32_t nu = t->nu;
+    const float *ub = mem + t->at.ub;
+    float *en = mem + t->at.en;
+    float *w1 = mem + t->at.w1;
+    float *w2 = mem + t->at.w2;
+    float *xn = mem + t->at.xn;
+    float *tmp = w1 + t->nx_max;
+    const float *src = mem + t->nx_max; /* xc */
+    uint32_t q = h->mode_delayed;
+    uint32_t pos;
+    uint32_t end = 0u;
+    copy_f32(en, mem + t->at.e, t->ny);
     h->cached = 0u;
-    while (pos < d) {
-        uint8_t end = pos;
-        while ((uint8_t)(end + 1u) < d && h->tag[end] < 0) {
+    if (d == 0u) {
+        copy_f32(xhat, src, t->modes[q].nx);
+        return;
+    }
+    while (end + 1u < d && h->tag[end] < 0) {
+        ++end;
+    }
+    if (h->tag[end] < 0) {
+        segment2_f32(t, &t->modes[q], d, src, ub, xhat, xn);
+        h->cached = 1u;
+        return;
+    }
+    if (t->resets[(uint8_t)h->tag[end]].G != 0) {
+        for (pos = end + 1u; pos < d && h->tag[pos] < 0; ++pos) {
+        }
+        if (pos == d) { /* the only tag */
+            composed_window_f32(t, h, mem, xhat, (uint8_t)h->tag[end], end);
+            return;
+        }
+    }
+    if (end == 0u) {
+        segment_f32(t, &t->modes[q], 1u, src, ub, w1);
+        q = apply_reset_f32(t, (uint8_t)h->tag[0], w1, en, xn, tmp);
+        copy_f32(xn + t->nx_max, en, t->ny);
+        /* input() meets a reset with Q through Q (other roundings): nothing cached then */
+        h->cached = (t->resets[(uint8_t)h->tag[0]].G != 0) ? 0u : 2u;
+        src = xn;
+    } else {
+        segment2_f32(t, &t->modes[q], end + 1u, src, ub, w1, xn);
+        h->cached = 1u;
+        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, tmp);
+        src = w2;
+    }
+    for (pos = end + 1u; pos < d; pos = end + 1u) {
+        end = pos;
+        while (end + 1u < d && h->tag[end] < 0) {
             ++end;
         }
         if (h->tag[end] < 0) {
-            segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu,
-                        xhat);
+            segment_f32(t, &t->modes[q], end + 1u - pos, src, ub + pos * nu, xhat);
             return;
         }
-        segment_f32(t, &t->modes[q], (uint8_t)(end + 1u - pos), src, ub + (uint16_t)pos * t->nu, w1);
-        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2);
+        segment_f32(t, &t->modes[q], end + 1u - pos, src, ub + pos * nu, w1);
+        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, tmp);
         src = w2;
-        if (end == 0u) {
-            /* the delayed filter's next sample: Phi xc + Gamma u_{k-d} + gamma, then the reset
-             * tagged after u_{k-d} with e (= e_now before the first reset): input() copies it */
-            copy_f32(mem + LY.xn, w2, t->modes[q].nx);
-            copy_f32(mem + LY.xn + t->nx_max, en, t->ny);
-            h->cached = 1u;
-        }
-        pos = (uint8_t)(end + 1u);
     }
     copy_f32(xhat, src, t->modes[q].nx);
 }
@@ -583,34 +991,37 @@ static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float 
 empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 const float *y, float *xhat)
 {
-    const obs_layout_t LY = obs_layout(TQ_ARGS);
-    float *xp = mem + LY.xp;
-    float *xc = mem + LY.xc;
-    const float *e = mem + LY.e;
-    float *w1 = mem + LY.w1;
-    float *w2 = mem + LY.w2;
+    const float *xp = mem;
+    float *xc = mem + t->nx_max;
+    const float *e = mem + t->at.e;
+    float *w1 = mem + t->at.w1;
+    float *w2 = mem + t->at.w2;
     const empc_obs_mode_f32_t *m;
     empc_status_t st = EMPC_STATUS_OK;
-    uint8_t j;
-    uint8_t nvalid = 0u;
-    if (!table_f32_ok(t, h)) {
+    uint32_t j;
+    uint32_t nvalid = 0u;
+    if (!hdr_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
     m = &t->modes[h->mode_delayed];
     /* yhat = C xp + D u_{k-d} into w1 (D left out when it is zero; with d = 0 it must be) */
-    cm_f32(t->ny, m->CD, xp, m->nx, mem + LY.ub, m->nd, 0, w1);
+    cm_f32(t->ny, m->CD, xp, m->nx, mem + t->at.ub, m->nd, 0, w1);
     {
         const float *lo = t->y_lo;
         const float *hi = t->y_hi;
-        const uint8_t ny = t->ny;
+        const uint32_t ny = t->ny;
         for (j = 0u; j < ny; ++j) {
+            /* innovations into w2; the bounds are finite: NaN and +-Inf fail this test too
+             * (the difference of an invalid reading is formed but not used) */
             const float v = y[j];
-            /* innovations into w2; the bounds are finite: NaN and +-Inf fail this test too */
-            if (v >= lo[j] && v <= hi[j]) {
-                w2[j] = (v - w1[j]) - e[j];
-                ++nvalid;
-            } else {
-                w2[j] = 0.0f;
+            const float nu = (v - w1[j]) - e[j];
+            const uint32_t ok = (uint32_t)(v >= lo[j]) & (uint32_t)(v <= hi[j]);
+            w2[j] = (ok != 0u) ? nu : 0.0f;
+            nvalid += ok;
+        }
+        for (j = 0u; nvalid != ny && j < ny; ++j) {
+            const float v = y[j];
+            if (!(v >= lo[j] && v <= hi[j])) {
                 st |= is_finite_f32(v) ? EMPC_STATUS_MEAS_RANGE : EMPC_STATUS_MEAS_NAN;
             }
         }
@@ -629,14 +1040,10 @@ empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
 empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                  uint8_t r, float *xhat)
 {
-    const obs_layout_t LY = obs_layout(TQ_ARGS);
-    float *xc = mem + LY.xc;
-    float *e = mem + LY.e;
-    float *en = mem + LY.en;
-    float *w2 = mem + LY.w2;
+    float *w2 = mem + t->at.w2;
     const empc_obs_reset_f32_t *rs;
-    uint8_t nt;
-    if (!table_f32_ok(t, h) || r >= t->n_resets) {
+    uint32_t nt;
+    if (!hdr_f32_ok(t, h) || r >= t->n_resets) {
         return EMPC_STATUS_BAD_ARG;
     }
     rs = &t->resets[r];
@@ -644,39 +1051,70 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
         return EMPC_STATUS_BAD_ARG;
     }
     nt = t->modes[rs->target].nx;
-    (void)apply_reset_f32(t, r, xhat, en, w2);
+    (void)apply_reset_f32(t, r, xhat, mem + t->at.en, w2, mem + t->at.w1 + t->nx_max);
     copy_f32(xhat, w2, nt);
     if (t->delay > 0u) {
         h->tag[t->delay - 1u] = (int8_t)r;
     } else {
-        copy_f32(e, en, t->ny);
-        copy_f32(xc, w2, nt);
+        copy_f32(mem + t->at.e, mem + t->at.en, t->ny);
+        copy_f32(mem + t->nx_max, w2, nt);
         h->mode_delayed = rs->target;
+        h->cached = 0u;
     }
     h->mode = rs->target;
     return EMPC_STATUS_OK;
 }
 
+/* The delayed filter's step in the cases input() does not take from the cache as it is:
+ * xp = Phi xc + Gamma u_{k-d} + gamma (the one-step operator), then the reset tagged after
+ * u_{k-d}; the step may have computed either (h->cached). Kept out of input() (GCC would inline
+ * a static function called once) so that the common path stays short. */
+static EMPC_NOINLINE void delayed_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem)
+{
+    const float *ub = mem + t->at.ub;
+    float *e = mem + t->at.e;
+    float *w1 = mem + t->at.w1;
+    float *w2 = mem + t->at.w2;
+    float *xn = mem + t->at.xn;
+    const int8_t t0 = h->tag[0];
+    const uint8_t cached = h->cached;
+    if (t0 < 0) {
+        segment_f32(t, &t->modes[h->mode_delayed], 1u, mem + t->nx_max, ub, mem);
+    } else if (cached == 2u) {
+        h->mode_delayed = t->resets[(uint8_t)t0].target;
+        copy_f32(mem, xn, t->modes[h->mode_delayed].nx);
+        copy_f32(e, xn + t->nx_max, t->ny);
+    } else if (t->resets[(uint8_t)t0].G != 0) {
+        /* the sample and the reset as one operator, the offsets of the window j = 0 */
+        const empc_obs_reset_f32_t *rs = &t->resets[(uint8_t)t0];
+        const uint32_t ns = t->modes[h->mode_delayed].nx;
+        cm_f32(t->modes[rs->target].nx, rs->Q, mem + t->nx_max, ns, ub, t->nu, rs->q, mem);
+        window_offsets_f32(rs, ns, 0u, mem + t->nx_max, ub, e);
+        h->mode_delayed = rs->target;
+    } else {
+        const float *x1 = xn;
+        if (cached != 1u) {
+            segment_f32(t, &t->modes[h->mode_delayed], 1u, mem + t->nx_max, ub, w1);
+            x1 = w1;
+        }
+        h->mode_delayed = apply_reset_f32(t, (uint8_t)t0, x1, e, w2, w1 + t->nx_max);
+        copy_f32(mem, w2, t->modes[h->mode_delayed].nx);
+    }
+}
+
 empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                  const float *u)
 {
-    const obs_layout_t LY = obs_layout(TQ_ARGS);
-    float *xp = mem + LY.xp;
-    float *xc = mem + LY.xc;
-    float *ub = mem + LY.ub;
-    float *e = mem + LY.e;
-    float *w1 = mem + LY.w1;
-    float *w2 = mem + LY.w2;
-    float *us = w2 + t->nx_max + t->ny; /* the sanitised input (nu values) */
-    const empc_obs_mode_f32_t *m;
+    float *us = mem + t->at.w2 + t->nx_max + t->ny; /* the sanitised input (nu values) */
+    const uint32_t nu = t->nu;
+    const uint32_t d = t->delay;
     empc_status_t st = EMPC_STATUS_OK;
-    uint16_t j;
-    uint16_t n;
-    if (!table_f32_ok(t, h)) {
+    uint32_t j;
+    if (!hdr_f32_ok(t, h)) {
         return EMPC_STATUS_BAD_ARG;
     }
     /* a non-finite input is recorded as 0 */
-    for (j = 0u; j < t->nu; ++j) {
+    for (j = 0u; j < nu; ++j) {
         if (is_finite_f32(u[j])) {
             us[j] = u[j];
         } else {
@@ -684,34 +1122,21 @@ empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
             st |= EMPC_STATUS_BAD_ARG;
         }
     }
-    m = &t->modes[h->mode_delayed];
-    /* the delayed filter: xp = Phi xc + Gamma u_{k-d} + gamma (the one-step operator) */
-    if (t->delay == 0u) {
-        segment_f32(t, m, 1u, xc, us, xp);
+    if (d == 0u) {
+        segment_f32(t, &t->modes[h->mode_delayed], 1u, mem + t->nx_max, us, mem);
     } else {
-        if (h->tag[0] < 0) {
-            segment_f32(t, m, 1u, xc, ub, xp);
-        } else if (h->cached != 0u) {
-            /* computed by the step (same operators on the same xc, u_{k-d} and e) */
-            h->mode_delayed = t->resets[(uint8_t)h->tag[0]].target;
-            copy_f32(xp, mem + LY.xn, t->modes[h->mode_delayed].nx);
-            copy_f32(e, mem + LY.xn + t->nx_max, t->ny);
+        float *ub = mem + t->at.ub;
+        const uint32_t n = (d - 1u) * nu;
+        if (h->tag[0] < 0 && h->cached == 1u) {
+            /* the next prior the step computed (no reset due) */
+            copy_f32(mem, mem + t->at.xn, t->modes[h->mode_delayed].nx);
         } else {
-            segment_f32(t, m, 1u, xc, ub, w1);
-            h->mode_delayed = apply_reset_f32(t, (uint8_t)h->tag[0], w1, e, w2);
-            copy_f32(xp, w2, t->modes[h->mode_delayed].nx);
+            delayed_step_f32(t, h, mem);
         }
-        n = (uint16_t)((uint16_t)(t->delay - 1u) * t->nu);
-        for (j = 0u; j < n; ++j) {
-            ub[j] = ub[j + t->nu];
-        }
-        for (j = 0u; j < t->nu; ++j) {
-            ub[n + j] = us[j];
-        }
-        for (j = 0u; j + 1u < t->delay; ++j) {
-            h->tag[j] = h->tag[j + 1u];
-        }
-        h->tag[t->delay - 1u] = -1;
+        copy_f32(ub, ub + nu, n); /* ascending: the overlap is safe */
+        copy_f32(ub + n, us, nu);
+        shift_tags(h->tag, d - 1u);
+        h->tag[d - 1u] = -1;
     }
     h->cached = 0u;
     h->status |= st;

@@ -13,7 +13,11 @@
  *     Float variant: each run of buffered inputs without a tag (length L) is one precomputed
  *     operator P_L x + W_L u + c_L (see empc_obs_mode_f32_t), then the tagged reset: a
  *     window without a tag costs one nx x nx matvec, one with a tag two plus the (sparse)
- *     reset. The fixed-point variant advances one sample at a time.
+ *     reset; a window whose only tag is a reset without Re/Ee is one precomputed operator on
+ *     [xc; u] (empc_obs_reset_f32_t.G). The first run is computed in the same pass as the
+ *     delayed filter's next prior
+ *     Phi xc + Gamma u_{k-d} + gamma (same inputs, same row count), which input() then takes
+ *     over. The fixed-point variant advances one sample at a time.
  *  2. optionally reset(r, xhat): mode switch x+ = R x + Re e + r, e+ = e + E x + Ee e + s
  *     (x, e the pre-switch estimate and offset), applied to
  *     xhat now and (through a tag on the newest buffered input) to the delayed filter d
@@ -24,14 +28,15 @@
  * State: a caller-owned header (empc_obs_hdr_t) plus a caller-owned memory array of
  * table->mem_len elements (q31_t for the fixed-point variant, float for the float variant):
  *   [xp | xc | ubuf (d*nu) | e | e_now | w1 | w2 | xn]  (nx_max, nx_max, d*nu, ny, ny,
- *   nx_max + ny, nx_max + ny + nu, nx_max + ny; w1, w2 are scratch, xn holds [xp; e] of the
- *   delayed filter's next sample when a step has already computed it: with a reset tagged
- *   after the oldest buffered input, the prediction's first run is exactly that sample, and
- *   input() then copies it instead of computing it again). e is the delayed filter's output
+ *   nx_max + ny, nx_max + ny + nu, nx_max + ny; w1, w2 are scratch; float variant: xn holds
+ *   the delayed filter's next prior when a step has computed it (header field cached: 1 before
+ *   the reset tagged after u_{k-d}, 2 with it, followed by the next e), and input() copies it
+ *   instead of computing the same operators on the same data again). e is the delayed filter's output
  *   offset, e_now the offset that belongs to the current estimate (empc_obs_off_now gives
  *   its position).
  * No malloc, no stdio, no globals; inputs are const; calls with an invalid index or a
- * corrupted header return EMPC_STATUS_BAD_ARG and change nothing.
+ * corrupted header return EMPC_STATUS_BAD_ARG and change nothing (float variant: the table
+ * itself is checked once, by init).
  */
 #ifndef EMPC_OBSERVER_H
 #define EMPC_OBSERVER_H
@@ -48,8 +53,10 @@ typedef struct {
     uint8_t mode_delayed;             /**< mode of the delayed filter */
     int8_t tag[EMPC_OBS_MAX_DELAY];   /**< reset applied after buffered input j, -1: none */
     empc_status_t status;             /**< status of the last step (or-ed by reset/input) */
-    uint8_t cached;                   /**< float variant: the last step left the delayed
-                                           filter's next prior (tag[0] applied) in xn */
+    uint8_t cached;                   /**< float variant, what the last step left in xn for
+                                           input(): 1 the delayed filter's next prior before
+                                           tag[0] (Phi xc + Gamma u_(k-d) + gamma), 2 its next
+                                           [xp; e] with tag[0]'s reset applied, else nothing */
 } empc_obs_hdr_t;
 
 /* ---------------------------------------------------------------- fixed point (q31) */
@@ -151,21 +158,26 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /* ---------------------------------------------------------------- float32 */
 
-/** Sparse operator, float32: out = A a + B b + c (n_out rows, two input vectors), stored as
- *  the n_a nonzero entries of A, then the n_b of B (each sorted by row, then column: values v,
- *  rows row, columns col) and the n_c nonzero constants (rows crow, values cv). Each row is
- *  accumulated in the order of the dense rows (A columns, B columns, then c) with the exact
- *  zeros left out. */
+/** Sparse reset operator, float32, on the two inputs x (n_x values) and e. Rows 0 .. nt-1 give
+ *  x+ (nt = the target mode's nx), rows nt .. nt+ny-1 the offset off (e+ = e + off).
+ *  - x+ rows that are an exact copy of one input (one coefficient 1, no constant): pairs
+ *    (row, index) in copy, the n_copy_x copies of an x entry first, then the n_copy_e of an e entry;
+ *  - n_row computed rows, those of x+ first, then the n_off offset rows that are not all zero:
+ *    quadruples (row, terms on x, terms on e, 1 if a constant follows) in row; the terms' input
+ *    indices in col (ascending, those into x first), their coefficients in v with each row's
+ *    constant after its terms. A computed row is the sequential sum
+ *    ((+0 + v_0 in_0) + v_1 in_1 ...) + const, the order of the dense row with the exact zeros
+ *    left out. An offset row that is all zero is not stored: e keeps its value exactly. */
 typedef struct {
-    uint8_t n_out;
-    uint8_t n_a;
-    uint8_t n_b;
-    uint8_t n_c;
-    const uint8_t *row;  /**< n_a + n_b output rows */
-    const uint8_t *col;  /**< n_a + n_b input columns (into a, then into b) */
-    const float *v;      /**< n_a + n_b entries */
-    const uint8_t *crow; /**< n_c rows with a constant */
-    const float *cv;     /**< n_c constants */
+    uint8_t n_x;
+    uint8_t n_copy_x;
+    uint8_t n_copy_e;
+    uint8_t n_row;
+    uint8_t n_off;        /**< the last n_off computed rows are offset rows */
+    const uint8_t *copy;  /**< 2 (n_copy_x + n_copy_e) */
+    const uint8_t *row;   /**< 4 n_row */
+    const uint8_t *col;   /**< the terms */
+    const float *v;       /**< the terms' coefficients and the rows' constants */
 } empc_sparse_f32_t;
 
 /** One mode, float32; dd = max(delay, 1); dense operators column-major (entry (i, j) at j*rows + i).
@@ -189,7 +201,32 @@ typedef struct {
     uint8_t source;
     uint8_t target;
     empc_sparse_f32_t op;
+    /* A delay window whose only tag is this reset, as one operator per tag position j
+     * (empc.observer.reference.tagged_window_operators; only for resets without Re and Ee):
+     * xhat = G_j [xc; u_0; ...; u_(d-1)] + g_j, e_now = e + O_j [xc; u] + o_j on n_goff channels. */
+    const float *G;        /**< d blocks nt x (nx_source + d nu), column-major; NULL: none */
+    const float *g;        /**< d x nt constants g_j, or NULL when all are zero */
+    uint8_t n_goff;        /**< offset channels with a row */
+    const uint8_t *goff_ch; /**< their channels */
+    const uint8_t *goff_n; /**< d x n_goff: the rows' nonzero coefficients (block j, then channel) */
+    const uint8_t *goff_col; /**< their columns into [xc; u], ascending, row after row */
+    const float *goff;     /**< the rows' nonzero coefficients, each row's constant after them */
+    const float *Q;        /**< with G: the delayed filter's sample that meets the reset,
+                                x+ = Q [xc; u_(k-d)] + q, nt x (nx_source + nu) column-major
+                                (its offsets are those of the window j = 0) */
+    const float *q;        /**< nt constants, or NULL when zero */
 } empc_obs_reset_f32_t;
+
+/** Memory layout of the float variant (offsets into mem, those of empc_obs_mem_len; precomputed
+ *  by the generator and checked once by empc_obs_init_f32). xp is at 0, xc at nx_max. */
+typedef struct {
+    uint16_t ub;
+    uint16_t e;
+    uint16_t en;
+    uint16_t w1;
+    uint16_t w2;
+    uint16_t xn;
+} empc_obs_layout_t;
 
 /** Observer table, float32. */
 typedef struct {
@@ -200,13 +237,16 @@ typedef struct {
     uint8_t n_modes;
     uint8_t n_resets;
     uint16_t mem_len;
+    empc_obs_layout_t at;
     const float *y_lo;
     const float *y_hi;
     const empc_obs_mode_f32_t *modes;
     const empc_obs_reset_f32_t *resets;
 } empc_obs_f32_table_t;
 
-/** @brief Float32 variant of empc_obs_init_q31. */
+/** @brief Float32 variant of empc_obs_init_q31. It also checks the table once (sizes, layout,
+ *  the modes' sizes, the resets' modes): a table it refuses (BAD_ARG) must not be used. The other float32 calls check only the header against the table (modes and reset
+ *  tags in range), so a corrupted header is refused but the table is trusted. */
 empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 uint8_t mode);
 /** @brief Float32 variant of empc_obs_set_q31. */

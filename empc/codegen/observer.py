@@ -23,7 +23,7 @@ import numpy as np
 
 from ..observer.design import ObserverDesign
 from ..observer.fixed import AffineQ31, FixedTables, quantise_design
-from ..observer.reference import delay_operators
+from ..observer.reference import delay_operators, reset_rows, tagged_window_operators
 from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
 
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
@@ -40,6 +40,20 @@ def mem_len(design: ObserverDesign) -> int:
 def off_now(design: ObserverDesign) -> int:
     """Index of ``e_now`` in the memory array (``empc_obs_off_now``)."""
     return 2 * design.nx_max + design.d * design.m + design.ny
+
+
+def layout(design: ObserverDesign) -> dict:
+    """Offsets of the memory array's parts (``obs_layout`` in ``c_runtime/empc_observer.c``;
+    the float table carries them, ``empc_obs_layout_t``): ``xp`` at 0, ``xc`` at ``nx_max``."""
+    nx, ny, nu, d = design.nx_max, design.ny, design.m, design.d
+    ub = 2 * nx
+    e = ub + d * nu
+    en = e + ny
+    w1 = en + ny
+    w2 = w1 + nx + ny
+    xn = w2 + nx + ny + nu
+    assert xn + nx + ny == mem_len(design)
+    return dict(ub=ub, e=e, en=en, w1=w1, w2=w2, xn=xn)
 
 
 def _check_sizes(design: ObserverDesign) -> None:
@@ -66,33 +80,32 @@ def _affine(prefix: str, op: AffineQ31, arrays: list) -> dict:
     return dict(n_out=op.F.shape[0], n_in=op.F.shape[1], coef=coef, bias=bias, rsh=rsh)
 
 
-def _sparse(prefix: str, A: np.ndarray, B: np.ndarray, c: np.ndarray, farrays: list) -> dict:
-    """Float32 sparse operator ``A a + B b + c`` (``empc_sparse_f32_t``): the entries of ``A``,
-    then of ``B``, that are not exactly zero in float32, each sorted by row and column, and
-    the nonzero constants."""
-    A32 = np.asarray(A, np.float64).astype(np.float32)
-    B32 = np.asarray(B, np.float64).astype(np.float32)
-    c32 = np.ravel(np.asarray(c, np.float64).astype(np.float32))
-    n = A32.shape[0]
-    if n > 255 or A32.shape[1] > 255 or B32.shape[1] > 255:
-        raise ValueError(f"{prefix}: sparse operator larger than 255 rows or columns per part")
-    row, col, v, cnt = [], [], [], []
-    for M in (A32, B32):
-        r_, c_ = np.nonzero(M)          # row-major order: by row, then column
-        row += [int(i) for i in r_]
-        col += [int(j) for j in c_]
-        v += [float(M[i, j]) for i, j in zip(r_, c_)]
-        cnt.append(int(r_.size))
-    crow = [int(i) for i in np.flatnonzero(c32 != 0)]
-    if max(cnt + [len(crow)]) > 255:
-        raise ValueError(f"{prefix}: more than 255 nonzero entries in one part")
-    farrays += [dict(ctype="uint8_t", name=f"{prefix}_row", values=row, fmt="u8"),
+def _sparse(prefix: str, reset, nx_source: int, farrays: list) -> dict:
+    """Float32 reset operator (``empc_sparse_f32_t``) from :func:`~empc.observer.reference.reset_rows`:
+    the copy rows (of an ``x`` entry, then of an ``e`` entry), the computed rows (x⁺ rows, then
+    the offset rows that are not all zero) with their terms (on ``x``, then on ``e``) and
+    constants."""
+    copy, rows, n_off = reset_rows(reset, np.float32)
+    nx = nx_source
+    cx = [(i, j) for i, j in copy if j < nx]
+    ce = [(i, j - nx) for i, j in copy if j >= nx]
+    cp, rw, col, v = [], [], [], []
+    for i, j in cx + ce:
+        cp += [i, j]
+    for i, terms, c in rows:
+        tx = [(j, x) for j, x in terms if j < nx]
+        te = [(j - nx, x) for j, x in terms if j >= nx]
+        rw += [i, len(tx), len(te), 0 if c is None else 1]
+        col += [j for j, _ in tx + te]
+        v += [float(x) for _, x in tx + te] + ([] if c is None else [float(c)])
+    if max([len(copy), len(rows), nx_source] + cp + rw + col) > 255:
+        raise ValueError(f"{prefix}: reset operator with more than 255 rows, terms or inputs")
+    farrays += [dict(ctype="uint8_t", name=f"{prefix}_copy", values=cp, fmt="u8"),
+                dict(ctype="uint8_t", name=f"{prefix}_row", values=rw, fmt="u8"),
                 dict(ctype="uint8_t", name=f"{prefix}_col", values=col, fmt="u8"),
-                dict(ctype="float32_t", name=f"{prefix}_v", values=v, fmt="f32"),
-                dict(ctype="uint8_t", name=f"{prefix}_crow", values=crow, fmt="u8"),
-                dict(ctype="float32_t", name=f"{prefix}_cv", values=[float(c32[i]) for i in crow], fmt="f32")]
-    return dict(n_out=n, n_a=cnt[0], n_b=cnt[1], n_c=len(crow), row=f"{prefix}_row", col=f"{prefix}_col",
-                v=f"{prefix}_v", crow=f"{prefix}_crow", cv=f"{prefix}_cv")
+                dict(ctype="float32_t", name=f"{prefix}_v", values=v, fmt="f32")]
+    return dict(n_x=nx_source, n_copy_x=len(cx), n_copy_e=len(ce), n_row=len(rows), n_off=n_off,
+                copies=f"{prefix}_copy", row=f"{prefix}_row", col=f"{prefix}_col", v=f"{prefix}_v")
 
 
 def _colmajor(M: np.ndarray) -> np.ndarray:
@@ -152,8 +165,41 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
                             map=_affine(f"{pre}_map", fr.map, arrays),
                             offset=_affine(f"{pre}_offset", fr.offset, arrays)))
         fr_ = dict(source=rs.source, target=rs.target, comment=rs.name,
-                   op=_sparse(f"{pre}_f32", np.vstack([rs.R, rs.E]), np.vstack([rs.R_e, rs.E_e]),
-                              np.concatenate([rs.r, rs.s]), farrays))
+                   op=_sparse(f"{pre}_f32", rs, design.modes[rs.source].n, farrays),
+                   G="0", g="0", n_goff=0, goff_ch="0", goff_n="0", goff_col="0", goff="0", Q="0", q="0")
+        win = tagged_window_operators(design, k, np.float32)
+        if win is not None:
+            win, (Q, q) = win
+            fr_["Q"] = f"{pre}_Q_f32"
+            farrays.append(dict(ctype="float32_t", name=fr_["Q"], fmt="f32",
+                                values=[float(v) for v in _colmajor(Q)]))
+            if np.any(q != 0):
+                fr_["q"] = f"{pre}_q_f32"
+                farrays.append(dict(ctype="float32_t", name=fr_["q"], fmt="f32", values=[float(v) for v in q]))
+            # the window with this reset as its only tag: one operator per tag position
+            fr_["G"] = f"{pre}_G_f32"
+            farrays.append(dict(ctype="float32_t", name=fr_["G"], fmt="f32",
+                                values=[float(v) for G, _, _ in win for v in _colmajor(G)]))
+            if any(np.any(g != 0) for _, g, _ in win):
+                fr_["g"] = f"{pre}_g_f32"
+                farrays.append(dict(ctype="float32_t", name=fr_["g"], fmt="f32",
+                                    values=[float(v) for _, g, _ in win for v in g]))
+            chans = [i for i, _, _ in win[0][2]]
+            if chans:
+                # the offset rows: their nonzero coefficients (columns into [xc; u]) and constant
+                n_, col_, v_ = [], [], []
+                for _, _, offs in win:
+                    for _, row, c in offs:
+                        nz = [int(i) for i in np.flatnonzero(row != 0)]
+                        n_.append(len(nz))
+                        col_ += nz
+                        v_ += [float(row[i]) for i in nz] + [float(c)]
+                fr_.update(n_goff=len(chans), goff_ch=f"{pre}_goff_ch", goff_n=f"{pre}_goff_n",
+                           goff_col=f"{pre}_goff_col", goff=f"{pre}_goff_f32")
+                farrays += [dict(ctype="uint8_t", name=fr_["goff_ch"], values=chans, fmt="u8"),
+                            dict(ctype="uint8_t", name=fr_["goff_n"], values=n_, fmt="u8"),
+                            dict(ctype="uint8_t", name=fr_["goff_col"], values=col_, fmt="u8"),
+                            dict(ctype="float32_t", name=fr_["goff"], values=v_, fmt="f32")]
         fresets.append(fr_)
     fmt = {"i32": lambda v: c_int(v, 32), "i64": lambda v: c_int(v, 64), "u8": lambda v: f"{int(v)}u",
            "f32": c_float32}
@@ -165,7 +211,7 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         banner=banner(design.inputs), name=name, NAME=name.upper(),
         ny=design.ny, nu=design.m, delay=design.d, nx_max=design.nx_max,
         n_modes=len(design.modes), n_resets=len(design.resets), mem_len=mem_len(design),
-        off_now=off_now(design),
+        off_now=off_now(design), at=layout(design),
         modes=[md.name for md in design.modes], resets=[rs.name for rs in design.resets],
         nx=[md.n for md in design.modes],
         arrays=arrays, farrays=farrays, qmodes=qmodes, fmodes=fmodes, qresets=qresets,

@@ -23,7 +23,8 @@ import numpy as np
 
 from .design import ObserverDesign
 
-__all__ = ["STATUS", "FloatObserver", "measurement_validity", "delay_operators"]
+__all__ = ["STATUS", "FloatObserver", "measurement_validity", "delay_operators", "reset_rows",
+           "tagged_window_operators"]
 
 #: Status bits, mirrored from ``c_runtime/empc_types.h``.
 STATUS = {
@@ -84,28 +85,43 @@ def _mv(A: np.ndarray, x: np.ndarray, B: np.ndarray | None = None, u: np.ndarray
     return acc
 
 
-def _mv_sparse(A: np.ndarray, a: np.ndarray, B: np.ndarray, b: np.ndarray,
-               c: np.ndarray | None) -> np.ndarray:
-    """``A a + B b + c`` as ``sp_f32`` in ``c_runtime/empc_observer.c`` evaluates a sparse operator.
-
-    Column by column like :func:`_mv` (``A`` columns, then ``B`` columns, then ``c``), but a
-    product is added only where the matrix entry is not exactly zero (the C stores only
-    those entries); ``c`` is ``None`` when it is all zero (the C table leaves it out).
-    """
-    dt = A.dtype.type
-    acc = np.zeros(A.shape[0], A.dtype)
-    for M, v in ((A, a), (B, b)):
-        for j in range(M.shape[1]):
-            nz = M[:, j] != 0
-            if nz.any():
-                acc = np.where(nz, acc + M[:, j] * dt(v[j]), acc)
-    if c is not None:
-        acc = acc + c
-    return acc
-
-
 def _nonzero_or_none(c: np.ndarray) -> np.ndarray | None:
     return c if np.any(c != 0) else None
+
+
+def reset_rows(reset, dtype=np.float32) -> tuple[list, list, int]:
+    """The rows of a reset's operator ``[x⁺; off] = [R R_e; E E_e][x; e] + [r; s]`` as the float
+    runtime stores and evaluates them (``empc_sparse_f32_t``, ``apply_reset_f32``).
+
+    Matrices and constants are rounded to ``dtype`` first. The inputs are indexed as ``[x; e]``
+    (index ``< n_x``: ``x``). Returns ``(copy, rows, n_off)``:
+
+    * ``copy``: ``(i, j)`` for each ``x⁺`` row ``i`` that is an exact copy ``x⁺_i = in_j`` (one
+      nonzero coefficient, equal to 1, and no constant);
+    * ``rows``: ``(i, terms, c)`` for every other ``x⁺`` row, then for each offset row that is
+      not all zero (``i = n_target + channel``): ``terms`` the nonzero ``(j, coefficient)`` in
+      ascending ``j``, ``c`` the constant or ``None`` when it is zero;
+    * ``n_off``: how many of ``rows`` (the last) are offset rows. An all-zero offset row is
+      left out: that channel of ``e`` is kept exactly.
+    """
+    f = np.dtype(dtype).type
+    M = np.vstack([np.hstack([reset.R, reset.R_e]), np.hstack([reset.E, reset.E_e])]).astype(f)
+    c = np.concatenate([reset.r, reset.s]).astype(f)
+    nt = reset.R.shape[0]
+    copy, rows, n_off = [], [], 0
+    for i in range(M.shape[0]):
+        nz = [int(j) for j in np.flatnonzero(M[i] != 0)]
+        terms = [(j, M[i, j]) for j in nz]
+        const = c[i] if c[i] != 0 else None
+        if i < nt:
+            if len(nz) == 1 and M[i, nz[0]] == 1 and const is None:
+                copy.append((i, nz[0]))
+            else:
+                rows.append((i, terms, const))
+        elif terms or const is not None:
+            rows.append((i, terms, const))
+            n_off += 1
+    return copy, rows, n_off
 
 
 def delay_operators(mode, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -159,6 +175,53 @@ def delay_operators(mode, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return P, W, c
 
 
+def tagged_window_operators(design: ObserverDesign, k: int, dtype=np.float32):
+    """The delay window with reset ``k`` as its only tag, as one operator per tag position.
+
+    For a reset without ``R_e`` and ``E_e`` (in ``dtype``; otherwise ``None`` is returned: the
+    window is then run as runs and the sparse reset). With the tag after buffered input ``j``
+    (``L₁ = j + 1`` samples of the source mode, the reset, ``L₂ = d − L₁`` of the target):
+
+    .. math:: \\hat x = P'_{L_2} (R (P_{L_1} x_c + W_{L_1} u_{0..j} + c_{L_1}) + r)
+                       + W'_{L_2} u_{j+1..d-1} + c'_{L_2} = G_j [x_c; u_0; …; u_{d-1}] + g_j,
+
+    and ``e_now = e + O_j [x_c; u] + o_j`` (``O_j = [E P_{L_1}, E W_{L_1}, 0]``, ``o_j = E c_{L_1} + s``),
+    formed in float64 and rounded once to ``dtype``. Returns a list over ``j`` of
+    ``(G_j, g_j, offsets)``: ``G_j`` (n_target × (n_source + d·m)), ``g_j`` (n_target), ``offsets``
+    the ``(channel, row, constant)`` of the offset channels whose row or constant is not all
+    zero (the same channels for every ``j``: those of ``[E s]``), so a tagged window costs one
+    matvec instead of two plus the reset; and ``(Q, q)``, the delayed filter's sample that meets
+    the reset, ``x⁺ = R (Φ x_c + Γ u_0 + γ) + r = Q [x_c; u_0] + q`` (its offsets are those of
+    ``j = 0``). Returns ``(windows, (Q, q))``.
+    """
+    f = np.dtype(dtype).type
+    rs = design.resets[k]
+    if np.any(rs.R_e.astype(f) != 0) or np.any(rs.E_e.astype(f) != 0) or design.d < 1:
+        return None
+    src, tgt = design.modes[rs.source], design.modes[rs.target]
+    d, m = design.d, design.m
+    Ps, Ws, cs = delay_operators(src, d)
+    Pt, Wt, ct = delay_operators(tgt, d)
+    R, r, E, s = (np.asarray(a, np.float64) for a in (rs.R, rs.r, rs.E, rs.s))
+    chans = [i for i in range(design.ny) if np.any(E[i].astype(f) != 0) or f(s[i]) != 0]
+    out = []
+    for j in range(d):
+        L1, L2 = j + 1, d - 1 - j
+        P1, W1, c1 = Ps[L1 - 1], Ws[:, (d - L1) * m:], cs[L1 - 1]
+        if L2:
+            P2, W2, c2 = Pt[L2 - 1], Wt[:, (d - L2) * m:], ct[L2 - 1]
+        else:
+            P2, W2, c2 = np.eye(tgt.n), np.zeros((tgt.n, 0)), np.zeros(tgt.n)
+        G = np.hstack([P2 @ R @ P1, P2 @ R @ W1, W2])
+        g = P2 @ (R @ c1 + r) + c2
+        O = np.hstack([E @ P1, E @ W1, np.zeros((design.ny, L2 * m))])
+        o = E @ c1 + s
+        out.append((G.astype(f), g.astype(f), [(i, O[i].astype(f), f(o[i])) for i in chans]))
+    Q = np.hstack([R @ Ps[0], R @ Ws[:, (d - 1) * m:]])
+    q = R @ cs[0] + r
+    return out, (Q.astype(f), q.astype(f))
+
+
 class FloatObserver:
     """Runtime of an :class:`ObserverDesign` in floating point.
 
@@ -184,10 +247,15 @@ class FloatObserver:
             c = c.astype(f)
             self._m.append(dict(P=P.astype(f), W=W.astype(f), c=c if np.any(c != 0) else None,
                                 C=md.C.astype(f), D=_nonzero_or_none(md.D.astype(f)), L=md.L.astype(f)))
-        # resets on (x, e): map R x + R_e e + r, offset E x + E_e e + s (sparse in the C)
-        self._r = [dict(R=rs.R.astype(f), Re=rs.R_e.astype(f), r=_nonzero_or_none(rs.r.astype(f)),
-                        E=rs.E.astype(f), Ee=rs.E_e.astype(f), s=_nonzero_or_none(rs.s.astype(f)))
-                   for rs in design.resets]
+        # resets on (x, e): map R x + R_e e + r, offset E x + E_e e + s, as the runtime's rows
+        self._r = [reset_rows(rs, self.dtype) for rs in design.resets]
+        # a window whose only tag is such a reset: one operator (None: runs and the reset)
+        self._w, self._wq = [], []
+        for k in range(len(design.resets)):
+            w = tagged_window_operators(design, k, self.dtype)
+            self._w.append(None if w is None else w[0])
+            self._wq.append(None if w is None else w[1])
+        self._w_const = [w is not None and any(np.any(g != 0) for _, g, _ in w) for w in self._w]
         self.init(mode or design.modes[0].name)
 
     def init(self, mode: str, x0=None, e0=None) -> None:
@@ -226,6 +294,15 @@ class FloatObserver:
         x, q = self.xc, self.mode_delayed
         e_now = self.e.copy()
         pos = 0
+        tagged = [(j, t) for j, t in enumerate(self.tags) if t >= 0]
+        if len(tagged) == 1 and self._w[tagged[0][1]] is not None:
+            # the window with its only tag as one operator (tagged_window_operators)
+            j, k = tagged[0]
+            G, g, offsets = self._w[k][j]
+            n = self.xc.size
+            x = _mv(G[:, :n], self.xc, G[:, n:], np.ravel(self.ubuf), g if self._w_const[k] else None)
+            e_now = self._window_offsets(offsets, e_now)
+            pos = d.d
         while pos < d.d:
             end = pos
             while end + 1 < d.d and self.tags[end] < 0:
@@ -272,11 +349,45 @@ class FloatObserver:
         return _mv(M["P"][L - 1], x, M["W"][:, (dd - L) * m:], np.ravel(U), c)
 
     def _reset(self, k: int, x: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-        """Reset ``k`` on ``(x, e)``: returns ``(x⁺, e⁺, target)`` (``apply_reset_f32``)."""
-        R = self._r[k]
-        out = _mv_sparse(R["R"], x, R["Re"], e, R["r"])
-        e_new = e + _mv_sparse(R["E"], x, R["Ee"], e, R["s"])
+        """Reset ``k`` on ``(x, e)``: returns ``(x⁺, e⁺, target)`` (``apply_reset_f32``): the rows
+        of :func:`reset_rows`, each a sequential sum from +0 over its nonzero terms (the order
+        of the dense row, the exact zeros left out) plus its constant; copy rows are exact
+        copies and all-zero offset rows leave ``e`` as it is."""
+        copy, rows, _ = self._r[k]
+        dt = self.dtype.type
+        inp = np.concatenate([np.asarray(x, self.dtype), np.asarray(e, self.dtype)])
+        nt = self.design.modes[self.design.resets[k].target].n
+        out = np.zeros(nt, self.dtype)
+        e_new = np.array(e, self.dtype, copy=True)
+        for i, j in copy:
+            out[i] = inp[j]
+        for i, terms, c in rows:
+            acc = dt(0)
+            for j, v in terms:
+                acc = dt(acc + dt(v * inp[j]))
+            if c is not None:
+                acc = dt(acc + c)
+            if i < nt:
+                out[i] = acc
+            else:
+                e_new[i - nt] = dt(e[i - nt] + acc)
         return out, e_new, self.design.resets[k].target
+
+    def _window_offsets(self, offsets, e: np.ndarray) -> np.ndarray:
+        """``e + O [x_c; u] + o`` on the rows of :func:`tagged_window_operators` (``composed_window_f32``):
+        each a sequential sum from +0 over the nonzero coefficients, then the constant."""
+        inp = np.concatenate([self.xc, np.ravel(self.ubuf)])
+        dt = self.dtype.type
+        e = np.array(e, self.dtype, copy=True)
+        for i, row, c in offsets:
+            acc = dt(0)
+            for v, xin in zip(row, inp):
+                if v != 0:     # the exact zeros are left out (as the C)
+                    acc = dt(acc + dt(v * xin))
+            if c != 0:
+                acc = dt(acc + c)
+            e[i] = dt(e[i] + acc)
+        return e
 
     def input(self, u) -> None:
         """Record the applied input ``u_k`` and propagate the delayed filter one sample."""
@@ -288,9 +399,20 @@ class FloatObserver:
             u = np.where(np.isfinite(u), u, 0).astype(self.dtype)
             self.status |= STATUS["BAD_ARG"]
         u0 = self.ubuf[0] if d.d else u
-        xp = self._segment(self.mode_delayed, 1, self.xc, u0)      # Φ x_c + Γ u_{k-d} + γ
+        k = self.tags[0] if d.d else -1
+        if k >= 0 and self._w[k] is not None:
+            # a reset without R_e/E_e: the sample and the reset as one operator (Q, q), the
+            # offsets as in the window with the tag after u_{k-d}
+            Q, q = self._wq[k]
+            n = self.xc.size
+            xp = _mv(Q[:, :n], self.xc, Q[:, n:], u0, q if np.any(q != 0) else None)
+            self.e = self._window_offsets(self._w[k][0][2], self.e)
+            self.mode_delayed = d.resets[k].target
+            k = -1
+        else:
+            xp = self._segment(self.mode_delayed, 1, self.xc, u0)      # Φ x_c + Γ u_{k-d} + γ
         if d.d:
-            if self.tags[0] >= 0:
+            if k >= 0:
                 xp, self.e, self.mode_delayed = self._reset(self.tags[0], xp, self.e)
             self.ubuf[:-1] = self.ubuf[1:]
             self.ubuf[-1] = u
