@@ -814,12 +814,30 @@ empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
     }
     h->mode = mode;
     h->mode_delayed = mode;
-    for (i = 0u; i < EMPC_OBS_MAX_DELAY; ++i) {
+    /* eight per pass (EMPC_OBS_MAX_DELAY is a multiple of 8): init runs between samples too */
+    for (i = 0u; i < EMPC_OBS_MAX_DELAY; i += 8u) {
         h->tag[i] = -1;
+        h->tag[i + 1u] = -1;
+        h->tag[i + 2u] = -1;
+        h->tag[i + 3u] = -1;
+        h->tag[i + 4u] = -1;
+        h->tag[i + 5u] = -1;
+        h->tag[i + 6u] = -1;
+        h->tag[i + 7u] = -1;
     }
     h->status = EMPC_STATUS_OK;
     h->cached = 0u;
-    for (i = 0u; i < t->mem_len; ++i) {
+    for (i = 0u; i + 8u <= t->mem_len; i += 8u) {
+        mem[i] = 0.0f;
+        mem[i + 1u] = 0.0f;
+        mem[i + 2u] = 0.0f;
+        mem[i + 3u] = 0.0f;
+        mem[i + 4u] = 0.0f;
+        mem[i + 5u] = 0.0f;
+        mem[i + 6u] = 0.0f;
+        mem[i + 7u] = 0.0f;
+    }
+    for (; i < t->mem_len; ++i) {
         mem[i] = 0.0f;
     }
     return EMPC_STATUS_OK;
