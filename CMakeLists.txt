@@ -14,7 +14,7 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 # -O3: the controller step is what the 4 kHz budget is about; against -O2 it costs about 3 %
-# fewer Cortex-M4 cycles for about 2 kB more flash (docs/benchmarks/bench.md). empc bench
+# fewer Cortex-M4 cycles for about 0.4 kB more linked flash (docs/benchmarks/bench.md). empc bench
 # builds with the same level.
 set(CMAKE_C_FLAGS_RELEASE "-O3")
 add_compile_options(-Wall -Wextra -Wpedantic -Werror)
