@@ -72,7 +72,8 @@ class _TimeUp(Exception):
 class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
-    TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp")
+    TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
+              "boundary_cache", "known_neighbours")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
                  seed: int = 0, tuning: dict | None = None):
@@ -184,6 +185,15 @@ class _Explorer:
         self.n_qp = 0
         self.n_boundary_lp = 0
         self._bnd_A = None
+        # supporting hyperplanes of the feasible parameter set found by the boundary LP:
+        # normals (rows) and their LP values max n·t over K (step 5, ``boundary_cache``)
+        self._bnd_N = np.zeros((0, p))
+        self._bnd_v = np.zeros(0)
+        self._bnd_list = []
+        self.n_boundary_cached = 0
+        #: active set -> active sets whose expansion returned it (``known_neighbours``)
+        self.adj = {}
+        self.n_known_cover = 0
         #: ``time.perf_counter()`` value after which long inner work stops (``None``: no limit)
         self.deadline = None
         self.stop = None
@@ -469,6 +479,13 @@ class _Explorer:
                     continue
             elif (labels[dup] < 0).any():
                 continue
+            if self.tune["boundary_cache"] and self.on_known_boundary(data["E"][j], data["e"][j]):
+                continue
+            if self.tune["known_neighbours"]:
+                B = self.covering_known_neighbour(data, j, dup)
+                if B is not None:
+                    neighbours.append(B)
+                    continue
             if fc is None:
                 fc, fr = self.facet_ball(data, j, dup)
                 if fr <= self.tol_facet:
@@ -476,7 +493,80 @@ class _Explorer:
             self.n_fallback += 1
             neighbours.extend(self.cover_facet(data, j, dup, fc, fr))
         rows = np.array(sorted(facets), dtype=np.intp)
+        adj = self.adj
+        for A2 in neighbours:
+            lst = adj.get(A2)
+            if lst is None:
+                adj[A2] = [AS]
+            else:
+                lst.append(AS)
         return self.record(data, rows), neighbours
+
+    def on_known_boundary(self, nrm, off):
+        """True if the hyperplane ``nrm·t = off`` is certainly a supporting hyperplane of
+        the feasible parameter set K, from the supporting hyperplanes found so far.
+
+        For a stored normal ``n`` with LP value ``v = max_{t∈K} n·t`` and every t in the
+        box ``[-1, 1]^p ⊇ K``, ``nrm·t = n·t + (nrm − n)·t ≤ v + ‖nrm − n‖₁``; so if
+        ``v + ‖nrm − n‖₁ ≤ off + 1e-9`` the boundary LP of :meth:`on_feasible_boundary`
+        would accept this hyperplane too (same tolerance), and the facet lies on ∂K.
+        """
+        if not self._bnd_list:
+            return False
+        if self._bnd_N.shape[0] != len(self._bnd_list):
+            self._bnd_N = np.array([n for n, _ in self._bnd_list])
+            self._bnd_v = np.array([v for _, v in self._bnd_list])
+        if np.any(self._bnd_v + np.abs(self._bnd_N - nrm).sum(axis=1) <= off + 1e-9):
+            self.n_boundary_cached += 1
+            return True
+        return False
+
+    def facet_vertices(self, data, j, dup):
+        """Vertices of facet ``j`` from the polar hull (``None`` if unknown or inaccurate)."""
+        V = data.get("vertices")
+        if V is None:
+            return None
+        E, e = data["E"], data["e"]
+        nrm, off = E[j], e[j]
+        onH = np.abs(V @ nrm - off) <= 1e-8
+        if onH.sum() < self.p:
+            return None
+        VF = V[onH]
+        others = np.ones(E.shape[0], bool)
+        others[dup] = False
+        if np.max(E[others] @ VF.T - e[others][:, None]) > 1e-7:
+            return None                               # inaccurate vertices: do not use
+        return VF
+
+    def covering_known_neighbour(self, data, j, dup):
+        """A region already expanded next to this one that covers facet ``j`` entirely.
+
+        Candidates are the regions whose expansion returned this active set.  A
+        full-dimensional region B whose Chebyshev centre lies beyond the facet's
+        hyperplane and that contains every vertex of the facet (to 1e-7, the acceptance
+        tolerance of the geometric step) contains, by convexity, the facet and a
+        full-dimensional set just beyond it: B is the neighbour across the whole
+        facet, and nothing of the facet is left to cover.  Returns B or ``None``.
+        """
+        cands = self.adj.get(data["AS"])
+        if not cands:
+            return None
+        VF = None
+        nrm, off = data["E"][j], data["e"][j]
+        for B in cands:
+            d2 = self.cache.get(B)
+            if not d2:
+                continue
+            if nrm @ d2["center"] - off <= self.tol_in:
+                continue
+            if VF is None:
+                VF = self.facet_vertices(data, j, dup)
+                if VF is None:
+                    return None
+            if np.max(d2["E"] @ VF.T - d2["e"][:, None]) <= 1e-7:
+                self.n_known_cover += 1
+                return B
+        return None
 
     def on_feasible_boundary(self, nrm, off):
         """True if the hyperplane ``nrm·t = off`` supports the feasible parameter set.
@@ -504,7 +594,11 @@ class _Explorer:
         x, flag = _lp._daqp_lp(c, self._bnd_A, self._bnd_bu, self._bnd_sense, bl=self._bnd_bl)
         if flag != 1 and flag != 2:
             return None
-        return float(nrm @ x[self.n:]) <= off + 1e-9
+        v = float(nrm @ x[self.n:])
+        if v <= off + 1e-9:
+            self._bnd_list.append((np.array(nrm, float), v))
+            return True
+        return False
 
     def neighbour_at(self, c, r, nrm, warm=None, off=None):
         """Optimal active set just beyond the facet point c (normal nrm, offset off)."""
