@@ -120,18 +120,37 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None):
     """
     lam = np.asarray(lam)
     sc = 1.0 + np.abs(c).max()
-    if absA is None:
-        absA = np.abs(A)
     # quick certificate with DAQP's own multipliers
     res = A.T @ lam
     res += c
-    if np.abs(res).max() <= 1e-10 * sc and (A @ x - bu - 1e-10 * (absA @ np.abs(x))).max() <= 1e-10:
-        used = lam != 0
-        lu = lam[used]
-        rhs = np.where(lu >= 0, bu[used], bl[used])
-        cx = c @ x
-        if abs(cx + lu @ rhs) <= 1e-10 * (sc + abs(cx)):
-            return True, x
+    if np.abs(res).max() <= 1e-10 * sc:
+        viol = A @ x
+        viol -= bu
+        # the per-row tolerance 1e-10 (1 + |A_i|·|x|) is at least 1e-10: only rows
+        # violated by more than that need the finer test (and |A| at all)
+        feas = viol.max() <= 1e-10
+        if not feas:
+            if absA is None:
+                absA = np.abs(A)
+            feas = (viol - 1e-10 * (absA @ np.abs(x))).max() <= 1e-10
+        if feas:
+            cx = c @ x
+            if lam.size and lam.min() >= 0.0:
+                # every multiplier belongs to an upper bound (zero ones add nothing; an
+                # infinite bound of a switched-off row has λ = 0)
+                with np.errstate(invalid="ignore"):
+                    dual = lam @ bu
+                if not np.isfinite(dual):
+                    used = lam != 0
+                    dual = lam[used] @ bu[used]
+            else:
+                used = lam != 0
+                lu = lam[used]
+                dual = lu @ np.where(lu >= 0, bu[used], bl[used])
+            if abs(cx + dual) <= 1e-10 * (sc + abs(cx)):
+                return True, x
+    if absA is None:
+        absA = np.abs(A)
     lmax = np.abs(lam).max() if lam.size else 0.0
     act = np.flatnonzero(np.abs(lam) > 1e-12 * max(lmax, 1.0))
     if act.size == 0:
@@ -291,6 +310,9 @@ class PolytopeLP:
         return None, -np.inf
 
 
+_RLP_C = {}
+
+
 class RegionLP:
     """Chebyshev LPs of one polytope ``{t : E t <= e}`` and of its facets, built once.
 
@@ -309,19 +331,35 @@ class RegionLP:
         A[m, :p] = 0.0
         A[m, p] = 1.0
         self.A = A
-        self.absA = np.abs(A)
         bu = np.empty(m + 1)
         bu[:m] = e
         bu[m] = rmax
         self.bu = bu
-        self.bscale = 1.0 + max(np.abs(e).max(initial=0.0), abs(rmax))
         self.bl = np.full(m + 1, -_INF)
         self.sense = np.zeros(m + 1, dtype=np.intc)
         self.c = np.zeros(p + 1)
         self.c[p] = -1.0
 
+    @classmethod
+    def from_matrix(cls, A, bu):
+        """Wrap an LP matrix ``A = [E 1; 0 1]`` and bounds ``bu = [e; rmax]`` the caller built
+        (no copies: ``E = A[:-1, :-1]`` may be the region's own row matrix, a view)."""
+        self = object.__new__(cls)
+        m1, p1 = A.shape
+        self.m, self.p = m1 - 1, p1 - 1
+        self.A, self.bu = A, bu
+        self.bl = np.full(m1, -_INF)
+        self.sense = np.zeros(m1, dtype=np.intc)
+        c = _RLP_C.get(p1)
+        if c is None:
+            c = np.zeros(p1)
+            c[-1] = -1.0            # shared, never written (DAQP needs a writable buffer)
+            _RLP_C[p1] = c
+        self.c = c
+        return self
+
     def _solve(self):
-        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl, absA=self.absA)
+        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl)
         if flag == 1 or flag == 2:
             return x[:self.p], float(x[self.p])
         if flag == -1:
@@ -347,12 +385,10 @@ class RegionLP:
         bl[j] = bu[j]
         sense[j] = 5
         A[j, self.p] = 0.0
-        self.absA[j, self.p] = 0.0
         try:
             return self._solve()
         finally:
             A[j, self.p] = 1.0
-            self.absA[j, self.p] = 1.0
             sense[j] = 0
             bl[j] = -_INF
             bu[dup] = saved

@@ -42,6 +42,7 @@ from collections import deque
 import numpy as np
 import daqp
 from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg.lapack import dpotrf as _dpotrf, dpotrs as _dpotrs
 
 from . import lp as _lp
 from .problem import MPQP
@@ -168,6 +169,8 @@ class _Explorer:
         self._qp_bl = np.full(kept.size, -_INF)
         self._Y0 = np.zeros((0, p + 1))
         self._all_rows = np.arange(kept.size, dtype=np.intp)
+        self._labels_all = np.concatenate([self._all_rows, np.full(self.TE.shape[0], -1, dtype=np.intp)])
+        self._labels_all.setflags(write=False)
         self.mk = kept.size
         self.G = M @ M.T
         self.RinvMt = Rinv @ M.T
@@ -306,13 +309,13 @@ class _Explorer:
             a = np.array(AS, dtype=np.intp)
             Ga = self.G[:, a]
             Gaa = Ga[a]
-            try:
-                Lc = np.linalg.cholesky(Gaa)
-            except np.linalg.LinAlgError:
+            # LAPACK directly (numpy.linalg's wrappers cost ~10x the factorisation here)
+            Lc, info = _dpotrf(Gaa, lower=1, clean=0)
+            if info != 0 or Lc.diagonal().min() ** 2 < 1e-10:
                 return None
-            if Lc.diagonal().min() ** 2 < 1e-10:
+            Y, info = _dpotrs(Lc, Dbar[a], lower=1)
+            if info != 0:
                 return None
-            Y = np.linalg.solve(Gaa, Dbar[a])
             # rows N: slack = d_N - G_Na Y  (E row: -slack_t);  rows a: λ = -Y  (E row: Y_t)
             S = Dbar - Ga @ Y
             S[a] = -Y
@@ -322,26 +325,36 @@ class _Explorer:
         h = S[:, :p]                     # E rows are -h / |h|, e = g / |h|
         g = S[:, p]
         nh = np.sqrt(np.einsum("ij,ij->i", h, h))
-        const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
         npr = self.n_param_rows
+        const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
         if const.any():
             if np.any(g[const] < -1e-9 * self.dscale):
                 return None
             lab = np.flatnonzero(~const)
             h, g, nh = h[lab], g[lab], nh[lab]
+            nl = lab.size
+            labels = np.empty(nl + npr, dtype=np.intp)
+            labels[:nl] = lab
+            labels[nl:] = -1
         else:
-            lab = self._all_rows
-        nl = lab.size
-        E = np.empty((nl + npr, p))
-        e = np.empty(nl + npr)
-        np.divide(h, -nh[:, None], out=E[:nl])
-        np.divide(g, nh, out=e[:nl])
-        E[nl:] = self.TE
-        e[nl:] = self.Te
-        labels = np.empty(nl + npr, dtype=np.intp)
-        labels[:nl] = lab
-        labels[nl:] = -1
-        rlp = _lp.RegionLP(E, e)
+            nl = self.mk
+            labels = self._labels_all
+        # the Chebyshev LP matrix [E 1; 0 1] and bounds [e; 1], built once; E is a view
+        # of it (RegionLP.facet changes only the last column and the bounds, and
+        # restores them), e a copy
+        m = nl + npr
+        A = np.empty((m + 1, p + 1))
+        np.divide(h, -nh[:, None], out=A[:nl, :p])
+        A[nl:m, :p] = self.TE
+        A[:, p] = 1.0
+        A[m, :p] = 0.0
+        bu = np.empty(m + 1)
+        np.divide(g, nh, out=bu[:nl])
+        bu[nl:m] = self.Te
+        bu[m] = 1.0
+        E = A[:m, :p]
+        e = bu[:m].copy()
+        rlp = _lp.RegionLP.from_matrix(A, bu)
         center, r = rlp.center()
         if r < self.min_radius:
             return None
