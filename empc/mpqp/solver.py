@@ -171,6 +171,10 @@ class _Explorer:
         self._all_rows = np.arange(kept.size, dtype=np.intp)
         self._labels_all = np.concatenate([self._all_rows, np.full(self.TE.shape[0], -1, dtype=np.intp)])
         self._labels_all.setflags(write=False)
+        #: read-only one-row index arrays (the duplicate group of a row that has none)
+        self._one = [np.array([j], dtype=np.intp) for j in range(kept.size + self.TE.shape[0])]
+        for a in self._one:
+            a.setflags(write=False)
         self.mk = kept.size
         self.G = M @ M.T
         self.RinvMt = Rinv @ M.T
@@ -376,20 +380,18 @@ class _Explorer:
         # cheap filter: rows implied by the box
         cand = np.abs(E).sum(axis=1) > e + 1e-12
         cand[-2 * p:] = True
+        if 2 <= p <= self.qhull_max_p:
+            res = self._qhull_facets(data, E, slack, cand)
+            if res is not None:
+                hitrows, restrows = res
+                if restrows.size > 2 * p and self.tune["bounding_box"]:
+                    rest = np.zeros(nrow, bool)
+                    rest[restrows] = True
+                    restrows = np.flatnonzero(self._bounding_box_filter(E, e, rest))
+                return self._facet_rows(data, hitrows, restrows)
         is_hit = np.zeros(nrow, bool)
         rest = cand.copy()
-        hull_ok = False
-        if 2 <= p <= self.qhull_max_p:
-            red, vert, V = self._qhull_redundant(E, slack, data["radius"], cand, rest, c)
-            hull_ok = V is not None or red.any() or vert.any()
-            if V is not None:
-                data["vertices"] = V
-            rest &= ~red
-            # a polar hull vertex is a facet; treating one wrongly as a facet only
-            # adds a row to the region, so no LP is spent to confirm it here
-            is_hit |= vert & rest
-            rest &= ~vert
-        if self.tune["ray_shooting"] and not hull_ok:
+        if self.tune["ray_shooting"]:
             # ray shooting from the Chebyshev centre: the first row a ray t = c + s·dir hits
             # (smallest s_j = slack_j / (E_j·dir) over E_j·dir > 0, i.e. the largest
             # (E_j·dir) / slack_j, slack_j >= radius > 0) is a facet.  With the polar hull
@@ -398,27 +400,51 @@ class _Explorer:
             is_hit[np.argmax((E @ self.ray_dirs) / slack[:, None], axis=0)] = True
             rest &= ~is_hit
         if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
-            # bounding box of the region (2p LPs) implies most of the remaining rows
-            lo = np.empty(p)
-            hi = np.empty(p)
-            for k in range(p):
-                ek = np.zeros(p)
-                ek[k] = 1.0
-                _, hi[k] = _lp.lp_max(ek, E, e)
-                _, v = _lp.lp_max(-ek, E, e)
-                lo[k] = -v
-            if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
-                mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
-                rest &= E @ mid + np.abs(E) @ half > e + 1e-12
-        hitrows = np.flatnonzero(is_hit)
-        order = np.concatenate([hitrows, np.flatnonzero(rest)])
+            rest = self._bounding_box_filter(E, e, rest)
+        return self._facet_rows(data, np.flatnonzero(is_hit), np.flatnonzero(rest))
+
+    def _bounding_box_filter(self, E, e, rest):
+        """``rest`` without the rows implied by the region's bounding box (2p LPs)."""
+        p = self.p
+        lo = np.empty(p)
+        hi = np.empty(p)
+        for k in range(p):
+            ek = np.zeros(p)
+            ek[k] = 1.0
+            _, hi[k] = _lp.lp_max(ek, E, e)
+            _, v = _lp.lp_max(-ek, E, e)
+            lo[k] = -v
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+            mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
+            rest = rest & (E @ mid + np.abs(E) @ half > e + 1e-12)
+        return rest
+
+    def _facet_rows(self, data, hitrows, restrows):
+        """Facet dictionary from rows known to be facets (``hitrows``) and undecided rows
+        (``restrows``, one facet LP each); rows on one hyperplane are grouped."""
+        order = np.concatenate([hitrows, restrows]) if restrows.size else hitrows
         facet_rows = {}
         if order.size == 0:
             return facet_rows
+        E, e = data["E"], data["e"]
+        self.tick()
         # rows on the same hyperplane as each candidate (one product for all candidates)
         same = (E[order] @ E.T > 1 - 1e-10) & (np.abs(e[order][:, None] - e[None, :]) < 1e-10)
         nhit = hitrows.size
-        done = np.zeros(nrow, bool)
+        one = self._one
+        if np.count_nonzero(same) == order.size:
+            # no two rows on one hyperplane (the usual case): every group is the row itself
+            for j in hitrows.tolist():
+                facet_rows[j] = (one[j], None, None)
+            if restrows.size:
+                rlp = data["rlp"]
+                for j in restrows.tolist():
+                    self.tick()
+                    fc, fr = rlp.facet(j, one[j])
+                    if fr > self.tol_facet:
+                        facet_rows[j] = (one[j], fc, fr)
+            return facet_rows
+        done = np.zeros(E.shape[0], bool)
         rlp = data["rlp"]
         for q, j in enumerate(order.tolist()):
             if done[j]:
@@ -434,39 +460,51 @@ class _Explorer:
                 facet_rows[j] = (dup, fc, fr)
         return facet_rows
 
-    def _qhull_redundant(self, E, slack, radius, cand, rest, center):
-        """Rows certainly redundant by polar duality (Qhull), a filter before any LP.
+    def _qhull_facets(self, data, E, slack, cand):
+        """Facets and undecided rows by polar duality (Qhull), a filter before any LP.
 
         With the interior point c and slacks s = e − E c > 0, row j is redundant iff
-        its polar point q_j = E_j r / s_j lies in the convex hull of the others.  A row
-        is declared redundant only if q_j is not a hull vertex and lies inside every
-        hull facet by a margin (1e-7 relative); all other rows go on to the LPs.
-        Only the ``cand`` rows enter the hull: the others are implied by the box,
-        whose rows are among the candidates, so their polar points are inside it.
+        its polar point q_j = E_j r / s_j lies in the convex hull of the others.  The
+        hull vertices are facets; a row is declared redundant only if q_j is not a hull
+        vertex and lies inside every hull facet by a margin (1e-7 relative); all other
+        rows go on to the LPs.  Only the ``cand`` rows enter the hull: the others are
+        implied by the box, whose rows are among the candidates, so their polar points
+        are inside it.  Returns (facet rows, undecided rows), or ``None`` if Qhull
+        fails; the hull's facets are kept for :meth:`region_vertices`.
         """
         ci = np.flatnonzero(cand)
+        radius = data["radius"]
         Q = E[ci] * (radius / slack[ci])[:, None]
-        nrow = E.shape[0]
         try:
             simplices, eq = _convex_hull(Q)                 # eq: n·x + o <= 0 inside
         except Exception:                                   # Qhull: degenerate / flat input
-            z = np.zeros(nrow, bool)
-            return z, z, None
-        verts = np.zeros(nrow, bool)
-        verts[ci[simplices.ravel()]] = True
-        # polar facets are primal vertices: t = c − r n / o
-        V = None
-        if np.all(eq[:, -1] < -1e-12):
-            V = center + radius * (-eq[:, :-1] / eq[:, -1:])
-        red = np.zeros(nrow, bool)
-        und = rest & ~verts
-        if not und.any():
-            return red, verts, V
-        idx = np.flatnonzero(und)
-        nn = np.sqrt(np.einsum("ij,ij->i", eq[:, :-1], eq[:, :-1]))
-        dist = (E[idx] * (radius / slack[idx])[:, None]) @ (eq[:, :-1] / nn[:, None]).T + eq[:, -1] / nn
-        red[idx[dist.max(axis=1) < -1e-7]] = True        # signed distances, < 0 inside
-        return red, verts, V
+            return None
+        data["hull_eq"] = eq
+        isv = np.zeros(ci.size, bool)
+        isv[simplices.ravel()] = True
+        hit = ci[isv]
+        if isv.all():
+            return hit, hit[:0]
+        und = ~isv
+        nrm = eq[:, :-1]
+        nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+        dist = Q[und] @ (nrm / nn[:, None]).T + eq[:, -1] / nn
+        return hit, ci[und][dist.max(axis=1) >= -1e-7]    # signed distances, < 0 inside
+
+    def region_vertices(self, data):
+        """Vertices of a region from its polar hull (``None`` if not known).
+
+        A facet ``n·x + o = 0`` (``o < 0``) of the hull of the polar points is the
+        vertex ``t = c − r n / o`` of the region.
+        """
+        V = data.get("vertices")
+        if V is None:
+            eq = data.get("hull_eq")
+            if eq is None or not np.all(eq[:, -1] < -1e-12):
+                return None
+            V = data["center"] + data["radius"] * (-eq[:, :-1] / eq[:, -1:])
+            data["vertices"] = V
+        return V
 
     def facet_ball(self, data, j, dup):
         return data["rlp"].facet(j, dup)
@@ -536,7 +574,7 @@ class _Explorer:
 
     def facet_vertices(self, data, j, dup):
         """Vertices of facet ``j`` from the polar hull (``None`` if unknown or inaccurate)."""
-        V = data.get("vertices")
+        V = self.region_vertices(data)
         if V is None:
             return None
         E, e = data["E"], data["e"]
@@ -667,7 +705,7 @@ class _Explorer:
         stack = [(np.zeros((0, p)), np.zeros(0), fc, fr)]
         found = []
         VF = None
-        V = data.get("vertices") if self.tune["facet_vertices"] else None
+        V = self.region_vertices(data) if self.tune["facet_vertices"] else None
         if V is not None:
             onH = np.abs(V @ nrm - off) <= 1e-8
             VF = V[onH] if onH.sum() >= p else None
