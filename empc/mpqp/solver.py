@@ -35,6 +35,7 @@ once (a hash set of active sets).
 from __future__ import annotations
 
 import bisect
+import contextlib
 import time
 import warnings
 from collections import deque
@@ -44,6 +45,7 @@ import daqp
 from scipy.linalg import cho_solve, solve_triangular
 from scipy.linalg.lapack import dpotrf as _dpotrf, dpotrs as _dpotrs
 
+from . import _blas
 from . import lp as _lp
 from .problem import MPQP
 from .solution import CriticalRegion, MPQPSolution
@@ -74,7 +76,7 @@ class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
     TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
-              "boundary_cache", "known_neighbours")
+              "boundary_cache", "known_neighbours", "blas_single_thread")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
                  seed: int = 0, tuning: dict | None = None):
@@ -988,6 +990,16 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     if not (min_radius > 0):
         raise ValueError(f"min_radius must be positive, got {min_radius!r}")
     t_start = time.perf_counter()
+    tuning = dict(tuning or {})
+    one_thread = bool(tuning.pop("blas_single_thread", True))
+    with (_blas.single_threaded() if one_thread else contextlib.nullcontext()):
+        return _solve(prob, max_regions, time_limit, progress, workers, regularize, min_radius, seed,
+                      tuning, t_start)
+
+
+def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_radius, seed, tuning,
+           t_start):
+    """The exploration of :func:`solve` (arguments validated there)."""
     deadline = None if time_limit is None else t_start + float(time_limit)
     ex = _Explorer(prob, regularize, min_radius, seed, tuning)
     ex.deadline = deadline
@@ -1093,8 +1105,8 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
                  else f"region budget {max_regions}")
         warnings.warn(f"mpQP exploration stopped early ({status}: {limit}): {len(regions)} regions kept, "
                       f"{len(queue)} optimal active sets still queued; the partition is partial",
-                      IncompleteSolutionWarning, stacklevel=2)
+                      IncompleteSolutionWarning, stacklevel=3)
     if stats["unresolved_facets"]:
         warnings.warn(f"{stats['unresolved_facets']} facet pieces could not be resolved numerically; "
-                      f"the partition may have gaps there", RuntimeWarning, stacklevel=2)
+                      f"the partition may have gaps there", RuntimeWarning, stacklevel=3)
     return MPQPSolution(prob, regions, status, stats)
