@@ -136,13 +136,9 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None):
         if feas:
             cx = c @ x
             if lam.size and lam.min() >= 0.0:
-                # every multiplier belongs to an upper bound (zero ones add nothing; an
-                # infinite bound of a switched-off row has λ = 0)
-                with np.errstate(invalid="ignore"):
-                    dual = lam @ bu
-                if not np.isfinite(dual):
-                    used = lam != 0
-                    dual = lam[used] @ bu[used]
+                # every multiplier belongs to an upper bound (zero ones add nothing; the
+                # bound 1e30 of a switched-off row is finite and has λ = 0)
+                dual = lam @ bu
             else:
                 used = lam != 0
                 lu = lam[used]

@@ -390,7 +390,7 @@ class _Explorer:
                     rest = np.zeros(nrow, bool)
                     rest[restrows] = True
                     restrows = np.flatnonzero(self._bounding_box_filter(E, e, rest))
-                return self._facet_rows(data, hitrows, restrows)
+                return self._facet_rows(data, hitrows, restrows, hull=True)
         is_hit = np.zeros(nrow, bool)
         rest = cand.copy()
         if self.tune["ray_shooting"]:
@@ -421,19 +421,28 @@ class _Explorer:
             rest = rest & (E @ mid + np.abs(E) @ half > e + 1e-12)
         return rest
 
-    def _facet_rows(self, data, hitrows, restrows):
-        """Facet dictionary from rows known to be facets (``hitrows``) and undecided rows
-        (``restrows``, one facet LP each); rows on one hyperplane are grouped."""
+    def _facet_rows(self, data, hitrows, restrows, hull=False):
+        """Facet dictionary from rows known to be facets (``hitrows``: polar hull vertices
+        if ``hull``, else ray hits) and undecided rows (``restrows``, one facet LP each);
+        rows on one hyperplane are grouped."""
         order = np.concatenate([hitrows, restrows]) if restrows.size else hitrows
         facet_rows = {}
         if order.size == 0:
             return facet_rows
-        E, e = data["E"], data["e"]
+        one = self._one
         self.tick()
+        if hull and restrows.size == 0:
+            # every candidate row is a polar hull vertex.  Two rows on one hyperplane
+            # (to 1e-10) have the same polar point, and of coincident points at most one
+            # is a hull vertex; the other would lie on hull facets (distance ~0 > -1e-7)
+            # and be undecided.  So no facet here shares its hyperplane with another row.
+            for j in hitrows.tolist():
+                facet_rows[j] = (one[j], None, None)
+            return facet_rows
+        E, e = data["E"], data["e"]
         # rows on the same hyperplane as each candidate (one product for all candidates)
         same = (E[order] @ E.T > 1 - 1e-10) & (np.abs(e[order][:, None] - e[None, :]) < 1e-10)
         nhit = hitrows.size
-        one = self._one
         if np.count_nonzero(same) == order.size:
             # no two rows on one hyperplane (the usual case): every group is the row itself
             for j in hitrows.tolist():
@@ -485,12 +494,12 @@ class _Explorer:
         isv = np.zeros(ci.size, bool)
         isv[simplices.ravel()] = True
         hit = ci[isv]
-        if isv.all():
+        if hit.size == ci.size:
             return hit, hit[:0]
         und = ~isv
-        nrm = eq[:, :-1]
-        nn = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
-        dist = Q[und] @ (nrm / nn[:, None]).T + eq[:, -1] / nn
+        # Qhull's facet normals are unit vectors: n·q + o is the signed distance
+        dist = Q[und] @ eq[:, :-1].T
+        dist += eq[:, -1]
         return hit, ci[und][dist.max(axis=1) >= -1e-7]    # signed distances, < 0 inside
 
     def region_vertices(self, data):
@@ -853,9 +862,9 @@ class _Explorer:
 
 def _toggle(AS, i):
     """The sorted tuple AS with i removed if present, else inserted."""
-    if i in AS:
-        return tuple(x for x in AS if x != i)
     k = bisect.bisect_left(AS, i)
+    if k < len(AS) and AS[k] == i:
+        return AS[:k] + AS[k + 1:]
     return AS[:k] + (i,) + AS[k:]
 
 
