@@ -307,6 +307,7 @@ class PolytopeLP:
 
 
 _RLP_C = {}
+_RLP_SHARED = {}
 
 
 class RegionLP:
@@ -344,8 +345,12 @@ class RegionLP:
         m1, p1 = A.shape
         self.m, self.p = m1 - 1, p1 - 1
         self.A, self.bu = A, bu
-        self.bl = np.full(m1, -_INF)
-        self.sense = np.zeros(m1, dtype=np.intc)
+        # lower bounds and senses are the same for every region of one size: shared
+        # (facet() changes one entry and restores it before returning)
+        shared = _RLP_SHARED.get(m1)
+        if shared is None:
+            shared = _RLP_SHARED[m1] = (np.full(m1, -_INF), np.zeros(m1, dtype=np.intc))
+        self.bl, self.sense = shared
         c = _RLP_C.get(p1)
         if c is None:
             c = np.zeros(p1)

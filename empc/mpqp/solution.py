@@ -89,11 +89,15 @@ class CriticalRegion:
         object.__setattr__(self, "radius", float(self.radius))
 
     @classmethod
-    def _trusted(cls, E, e, K, k, L, l, active, center, radius):
-        """Construct from the solver's own (finite, consistently shaped) arrays without the checks."""
+    def _trusted(cls, E, e, K, k, L, l, active, center, radius, copy=True):
+        """Construct from the solver's own (finite, consistently shaped) arrays without the checks.
+
+        ``copy=False``: the arrays are fresh float arrays that the region may own (made
+        read-only in place)."""
         self = object.__new__(cls)
         for name, v in (("E", E), ("e", e), ("K", K), ("k", k), ("L", L), ("l", l), ("center", center)):
-            v = np.array(v, dtype=float, copy=True)
+            if copy:
+                v = np.array(v, dtype=float, copy=True)
             v.setflags(write=False)
             object.__setattr__(self, name, v)
         object.__setattr__(self, "active", tuple(active))

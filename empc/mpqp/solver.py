@@ -179,6 +179,13 @@ class _Explorer:
             a.setflags(write=False)
         self.mk = kept.size
         self.G = M @ M.T
+        self._inv_s = 1.0 / self.sth
+        W = np.zeros((p + 1, p + 1))
+        W[:p, :p] = np.diag(self._inv_s)
+        W[:p, p] = -self.cth * self._inv_s
+        W[p, p] = 1.0
+        self._W = W                              # t-law -> θ-law, see record()
+        self._HqW = self.Hq @ W
         self.RinvMt = Rinv @ M.T
         self.dscale = max(np.abs(Dbar).max() if kept.size else 0.0, 1e-300)
         self.n_zero_rows = int(zero.sum())
@@ -789,24 +796,28 @@ class _Explorer:
 
     # ------------------------------------------------------------- output
     def record(self, data, rows):
-        """Region in θ coordinates (primal and dual laws, non-redundant rows)."""
+        """Region in θ coordinates (primal and dual laws, non-redundant rows).
+
+        With ``t = (θ − c)/s`` a law ``Z_t t + Z_0`` in t is ``[K k] = [Z_t Z_0] W`` in θ,
+        ``W = [[diag(1/s), −c/s], [0, 1]]``; a row ``E_t t ≤ e_t`` is
+        ``(E_t/s) θ ≤ e_t + (E_t/s)·c``.  Returns fresh arrays (the region owns them).
+        """
         p = self.p
-        AS = data["AS"]
-        a = np.array(AS, dtype=np.intp)
+        a = np.array(data["AS"], dtype=np.intp)
         Y = data["Y"]
-        Et = data["E"][rows]
-        et = data["e"][rows]
-        s, c = self.sth, self.cth
-        Eth = Et / s
-        eth = et + Eth @ c
-        Z = self.RinvMt[:, a] @ Y - self.Hq if a.size else -self.Hq
-        K = Z[:, :p] / s
-        k = Z[:, p] - K @ c
-        Lt = -(self.sig[a, None] * Y)
-        L = Lt[:, :p] / s
-        l = Lt[:, p] - L @ c
-        return (Eth, eth, K, k, L, l, tuple(self.kept[a].tolist()), c + s * data["center"],
-                data["radius"])
+        Eth = data["E"][rows] * self._inv_s
+        eth = Eth @ self.cth
+        eth += data["e"][rows]
+        if a.size:
+            YW = Y @ self._W
+            Z = self.RinvMt[:, a] @ YW
+            Z -= self._HqW
+            Lt = YW * (-self.sig[a])[:, None]
+        else:
+            Z = -self._HqW
+            Lt = np.zeros((0, p + 1))
+        return (Eth, eth, Z[:, :p].copy(), Z[:, p].copy(), Lt[:, :p].copy(), Lt[:, p].copy(),
+                tuple(self.kept[a].tolist()), self.cth + self.sth * data["center"], data["radius"])
 
     # ------------------------------------------------------------ start
     def initial_active_set(self):
@@ -1103,7 +1114,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
         bar.close()
     if max_regions is not None and len(records) > max_regions:
         records = records[:max_regions]
-    regions = tuple(CriticalRegion._trusted(*r) for r in records)
+    regions = tuple(CriticalRegion._trusted(*r, copy=False) for r in records)
     elapsed = time.perf_counter() - t_start
     stats = dict(seconds=elapsed, regions=len(regions), queued=len(queue),
                  lps_daqp=_lp.LPStats.daqp - lp0[0] + extra[0], lps_highs=_lp.LPStats.highs - lp0[1] + extra[1],
