@@ -203,9 +203,9 @@ class _Explorer:
         self._bnd_A = None
         # supporting hyperplanes of the feasible parameter set found by the boundary LP:
         # normals (rows) and their LP values max n·t over K (step 5, ``boundary_cache``)
-        self._bnd_N = np.zeros((0, p))
-        self._bnd_v = np.zeros(0)
-        self._bnd_list = []
+        self._bnd_N = np.zeros((16, p))
+        self._bnd_v = np.zeros(16)
+        self._bnd_k = 0
         self.n_boundary_cached = 0
         #: active set -> active sets whose expansion returned it (``known_neighbours``)
         self.adj = {}
@@ -580,30 +580,39 @@ class _Explorer:
         ``v + ‖nrm − n‖₁ ≤ off + 1e-9`` the boundary LP of :meth:`on_feasible_boundary`
         would accept this hyperplane too (same tolerance), and the facet lies on ∂K.
         """
-        if not self._bnd_list:
+        k = self._bnd_k
+        if not k:
             return False
-        if self._bnd_N.shape[0] != len(self._bnd_list):
-            self._bnd_N = np.array([n for n, _ in self._bnd_list])
-            self._bnd_v = np.array([v for _, v in self._bnd_list])
-        if np.any(self._bnd_v + np.abs(self._bnd_N - nrm).sum(axis=1) <= off + 1e-9):
+        bound = np.abs(self._bnd_N[:k] - nrm).sum(axis=1)
+        bound += self._bnd_v[:k]
+        if bound.min() <= off + 1e-9:
             self.n_boundary_cached += 1
             return True
         return False
 
     def facet_vertices(self, data, j, dup):
         """Vertices of facet ``j`` from the polar hull (``None`` if unknown or inaccurate)."""
+        memo = data.get("facet_vertices")
+        if memo is None:
+            memo = data["facet_vertices"] = {}
+        elif j in memo:
+            return memo[j]
+        memo[j] = VF = self._facet_vertices(data, j)
+        return VF
+
+    def _facet_vertices(self, data, j):
         V = self.region_vertices(data)
         if V is None:
             return None
         E, e = data["E"], data["e"]
         nrm, off = E[j], e[j]
         onH = np.abs(V @ nrm - off) <= 1e-8
-        if onH.sum() < self.p:
+        if np.count_nonzero(onH) < self.p:
             return None
         VF = V[onH]
-        others = np.ones(E.shape[0], bool)
-        others[dup] = False
-        if np.max(E[others] @ VF.T - e[others][:, None]) > 1e-7:
+        # every row must hold at the facet's vertices (the rows of the facet's own
+        # hyperplane hold to 1e-8 by the selection above)
+        if np.max(E @ VF.T - e[:, None]) > 1e-7:
             return None                               # inaccurate vertices: do not use
         return VF
 
@@ -665,7 +674,13 @@ class _Explorer:
             return None
         v = float(nrm @ x[self.n:])
         if v <= off + 1e-9:
-            self._bnd_list.append((np.array(nrm, float), v))
+            k = self._bnd_k
+            if k == self._bnd_v.size:
+                self._bnd_N = np.vstack([self._bnd_N, np.zeros_like(self._bnd_N)])
+                self._bnd_v = np.concatenate([self._bnd_v, np.zeros_like(self._bnd_v)])
+            self._bnd_N[k] = nrm
+            self._bnd_v[k] = v
+            self._bnd_k = k + 1
             return True
         return False
 
@@ -722,13 +737,7 @@ class _Explorer:
         p = self.p
         stack = [(np.zeros((0, p)), np.zeros(0), fc, fr)]
         found = []
-        VF = None
-        V = self.region_vertices(data) if self.tune["facet_vertices"] else None
-        if V is not None:
-            onH = np.abs(V @ nrm - off) <= 1e-8
-            VF = V[onH] if onH.sum() >= p else None
-            if VF is not None and np.max(Eo @ VF.T - eo[:, None]) > 1e-7:
-                VF = None                               # inaccurate vertices: do not use
+        VF = self.facet_vertices(data, j, dup) if self.tune["facet_vertices"] else None
         pieces = 0
         while stack:
             self.tick()
