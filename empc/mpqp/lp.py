@@ -65,6 +65,27 @@ def _new_highs():
     return h
 
 
+_HIGHS = (None, None)
+
+
+def _highs_instance():
+    """One silent HiGHS object per process with the LP tolerances set, reused.
+
+    ``passModel`` replaces the previous model (and its basis), so each LP is solved
+    from scratch as with a fresh object; constructing one costs ~0.3 ms, a third of
+    solving these LPs.  A forked child makes its own (the parent's may hold threads).
+    """
+    global _HIGHS
+    import os
+    pid = os.getpid()
+    if _HIGHS[0] != pid:
+        h = _new_highs()
+        h.setOptionValue("primal_feasibility_tolerance", 1e-10)
+        h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+        _HIGHS = (pid, h)
+    return _HIGHS[1]
+
+
 def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     """min c'x s.t. A_ub x <= b_ub, A_eq x = b_eq, lb <= x <= ub via HiGHS.
 
@@ -77,9 +98,7 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     rl = np.concatenate([np.full(A_ub.shape[0], -highspy.kHighsInf)]
                         + ([b_eq] if A_eq is not None else []))
     ru = np.concatenate([b_ub] + ([b_eq] if A_eq is not None else []))
-    h = _new_highs()
-    h.setOptionValue("primal_feasibility_tolerance", 1e-10)
-    h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+    h = _highs_instance()
     lp = highspy.HighsLp()
     lp.num_col_ = nv
     lp.num_row_ = Amat.shape[0]
