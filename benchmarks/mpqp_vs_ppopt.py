@@ -235,7 +235,8 @@ def main():
 
 ABL_BEGIN = "<!-- ablation-begin -->"
 ABL_END = "<!-- ablation-end -->"
-TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp")
+TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
+               "boundary_cache", "known_neighbours", "blas_single_thread")
 
 
 def run_ablation(args):

@@ -485,9 +485,35 @@ def test_tuning_switches_do_not_change_the_partition():
     prob = double_integrator(8)
     ref = {r.active for r in solve(prob).regions}
     off = dict(ray_shooting=False, polar_hull=False, bounding_box=False, facet_vertices=False,
-               dual_rows_only=False, boundary_lp=False)
+               dual_rows_only=False, boundary_lp=False, boundary_cache=False, known_neighbours=False,
+               blas_single_thread=False)
     sol = solve(prob, tuning=off)
     assert {r.active for r in sol.regions} == ref
     assert sol.stats["lps_daqp"] > solve(prob).stats["lps_daqp"]
     with pytest.raises(ValueError, match="tuning"):
         solve(prob, tuning={"warp_drive": True})
+
+
+def test_degenerate_facet_shortcuts_do_not_change_the_partition():
+    # chain of masses: most facets are degenerate (LICQ broken across them); a facet on a
+    # known supporting hyperplane of the feasible set, or covered by a region that found
+    # this one, is settled without QPs and LPs
+    prob = chain_of_masses(2, 1, N=3)
+    on = solve(prob)
+    for key in ("boundary_cache", "known_neighbours"):
+        off = solve(prob, tuning={key: False})
+        assert {r.active for r in off.regions} == {r.active for r in on.regions}, key
+        assert off.stats["qp_solves"] > on.stats["qp_solves"], key
+    assert verify(prob, on, n_samples=2000).max_rel_error <= 1e-6
+
+
+def test_single_threaded_blas_is_restored():
+    from empc.mpqp import _blas
+    with _blas.single_threaded():            # finds the libraries on first use
+        pass
+    controls = _blas._CONTROLS or []
+    before = [get() for _, get in controls]
+    with _blas.single_threaded():
+        inside = [get() for _, get in controls]
+    assert all(n == 1 for n in inside)
+    assert [get() for _, get in controls] == before

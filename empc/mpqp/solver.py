@@ -993,8 +993,10 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     tuning : dict, optional
         Switch individual accelerations off (for benchmarking them), e.g.
         ``{"polar_hull": False}``; keys ``ray_shooting``, ``polar_hull``,
-        ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``
-        (all on by default).
+        ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``,
+        ``boundary_cache``, ``known_neighbours``, ``blas_single_thread`` (all on by
+        default; the last runs the call with single-threaded BLAS, see
+        ``docs/mpqp.md`` §4).
         The result does not depend on them.
 
     Returns
