@@ -209,6 +209,8 @@ class _Explorer:
         self.n_boundary_cached = 0
         #: active set -> active sets whose expansion returned it (``known_neighbours``)
         self.adj = {}
+        #: rounded hyperplane (n, o) -> active sets found beyond a degenerate facet n·t = o
+        self.hidx = {}
         self.n_known_cover = 0
         #: ``time.perf_counter()`` value after which long inner work stops (``None``: no limit)
         self.deadline = None
@@ -550,8 +552,12 @@ class _Explorer:
                 continue
             if self.tune["boundary_cache"] and self.on_known_boundary(data["E"][j], data["e"][j]):
                 continue
+            key = None
             if self.tune["known_neighbours"]:
-                B = self.covering_known_neighbour(data, j, dup)
+                # the rounded hyperplane indexes the regions found beyond it (a key that
+                # misses across a rounding boundary only means the usual geometric step)
+                key = tuple(np.round(np.append(data["E"][j], data["e"][j]), 7).tolist())
+                B = self.covering_known_neighbour(data, j, dup, key)
                 if B is not None:
                     neighbours.append(B)
                     continue
@@ -560,7 +566,14 @@ class _Explorer:
                 if fr <= self.tol_facet:
                     continue
             self.n_fallback += 1
-            neighbours.extend(self.cover_facet(data, j, dup, fc, fr))
+            found = self.cover_facet(data, j, dup, fc, fr)
+            neighbours.extend(found)
+            if key is not None and found:
+                lst = self.hidx.get(key)
+                if lst is None:
+                    self.hidx[key] = list(found)
+                else:
+                    lst.extend(x for x in found if x not in lst)
         rows = np.array(sorted(facets), dtype=np.intp)
         adj = self.adj
         for A2 in neighbours:
@@ -616,21 +629,26 @@ class _Explorer:
             return None                               # inaccurate vertices: do not use
         return VF
 
-    def covering_known_neighbour(self, data, j, dup):
+    def covering_known_neighbour(self, data, j, dup, key):
         """A region already expanded next to this one that covers facet ``j`` entirely.
 
-        Candidates are the regions whose expansion returned this active set.  A
+        Candidates are the regions whose expansion returned this active set and the
+        regions found before beyond a degenerate facet on the same hyperplane (same
+        orientation) of another region (``self.hidx[key]``).  A
         full-dimensional region B whose Chebyshev centre lies beyond the facet's
         hyperplane and that contains every vertex of the facet (to 1e-7, the acceptance
         tolerance of the geometric step) contains, by convexity, the facet and a
         full-dimensional set just beyond it: B is the neighbour across the whole
         facet, and nothing of the facet is left to cover.  Returns B or ``None``.
         """
-        cands = self.adj.get(data["AS"])
+        nrm, off = data["E"][j], data["e"][j]
+        cands = self.adj.get(data["AS"]) or []
+        beyond = self.hidx.get(key)
+        if beyond:
+            cands = cands + beyond
         if not cands:
             return None
         VF = None
-        nrm, off = data["E"][j], data["e"][j]
         for B in cands:
             d2 = self.cache.get(B)
             if not d2:
