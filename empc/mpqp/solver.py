@@ -35,6 +35,7 @@ once (a hash set of active sets).
 from __future__ import annotations
 
 import bisect
+import contextlib
 import time
 import warnings
 from collections import deque
@@ -42,7 +43,9 @@ from collections import deque
 import numpy as np
 import daqp
 from scipy.linalg import cho_solve, solve_triangular
+from scipy.linalg.lapack import dpotrf as _dpotrf, dpotrs as _dpotrs
 
+from . import _blas
 from . import lp as _lp
 from .problem import MPQP
 from .solution import CriticalRegion, MPQPSolution
@@ -72,7 +75,8 @@ class _TimeUp(Exception):
 class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
-    TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp")
+    TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
+              "boundary_cache", "known_neighbours", "blas_single_thread")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
                  seed: int = 0, tuning: dict | None = None):
@@ -167,8 +171,21 @@ class _Explorer:
         self._qp_bl = np.full(kept.size, -_INF)
         self._Y0 = np.zeros((0, p + 1))
         self._all_rows = np.arange(kept.size, dtype=np.intp)
+        self._labels_all = np.concatenate([self._all_rows, np.full(self.TE.shape[0], -1, dtype=np.intp)])
+        self._labels_all.setflags(write=False)
+        #: read-only one-row index arrays (the duplicate group of a row that has none)
+        self._one = [np.array([j], dtype=np.intp) for j in range(kept.size + self.TE.shape[0])]
+        for a in self._one:
+            a.setflags(write=False)
         self.mk = kept.size
         self.G = M @ M.T
+        self._inv_s = 1.0 / self.sth
+        W = np.zeros((p + 1, p + 1))
+        W[:p, :p] = np.diag(self._inv_s)
+        W[:p, p] = -self.cth * self._inv_s
+        W[p, p] = 1.0
+        self._W = W                              # t-law -> θ-law, see record()
+        self._HqW = self.Hq @ W
         self.RinvMt = Rinv @ M.T
         self.dscale = max(np.abs(Dbar).max() if kept.size else 0.0, 1e-300)
         self.n_zero_rows = int(zero.sum())
@@ -184,6 +201,17 @@ class _Explorer:
         self.n_qp = 0
         self.n_boundary_lp = 0
         self._bnd_A = None
+        # supporting hyperplanes of the feasible parameter set found by the boundary LP:
+        # normals (rows) and their LP values max n·t over K (step 5, ``boundary_cache``)
+        self._bnd_N = np.zeros((16, p))
+        self._bnd_v = np.zeros(16)
+        self._bnd_k = 0
+        self.n_boundary_cached = 0
+        #: active set -> active sets whose expansion returned it (``known_neighbours``)
+        self.adj = {}
+        #: rounded hyperplane (n, o) -> active sets found beyond a degenerate facet n·t = o
+        self.hidx = {}
+        self.n_known_cover = 0
         #: ``time.perf_counter()`` value after which long inner work stops (``None``: no limit)
         self.deadline = None
         self.stop = None
@@ -296,13 +324,13 @@ class _Explorer:
             a = np.array(AS, dtype=np.intp)
             Ga = self.G[:, a]
             Gaa = Ga[a]
-            try:
-                Lc = np.linalg.cholesky(Gaa)
-            except np.linalg.LinAlgError:
+            # LAPACK directly (numpy.linalg's wrappers cost ~10x the factorisation here)
+            Lc, info = _dpotrf(Gaa, lower=1, clean=0)
+            if info != 0 or Lc.diagonal().min() ** 2 < 1e-10:
                 return None
-            if Lc.diagonal().min() ** 2 < 1e-10:
+            Y, info = _dpotrs(Lc, Dbar[a], lower=1)
+            if info != 0:
                 return None
-            Y = np.linalg.solve(Gaa, Dbar[a])
             # rows N: slack = d_N - G_Na Y  (E row: -slack_t);  rows a: λ = -Y  (E row: Y_t)
             S = Dbar - Ga @ Y
             S[a] = -Y
@@ -312,26 +340,36 @@ class _Explorer:
         h = S[:, :p]                     # E rows are -h / |h|, e = g / |h|
         g = S[:, p]
         nh = np.sqrt(np.einsum("ij,ij->i", h, h))
-        const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
         npr = self.n_param_rows
+        const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
         if const.any():
             if np.any(g[const] < -1e-9 * self.dscale):
                 return None
             lab = np.flatnonzero(~const)
             h, g, nh = h[lab], g[lab], nh[lab]
+            nl = lab.size
+            labels = np.empty(nl + npr, dtype=np.intp)
+            labels[:nl] = lab
+            labels[nl:] = -1
         else:
-            lab = self._all_rows
-        nl = lab.size
-        E = np.empty((nl + npr, p))
-        e = np.empty(nl + npr)
-        np.divide(h, -nh[:, None], out=E[:nl])
-        np.divide(g, nh, out=e[:nl])
-        E[nl:] = self.TE
-        e[nl:] = self.Te
-        labels = np.empty(nl + npr, dtype=np.intp)
-        labels[:nl] = lab
-        labels[nl:] = -1
-        rlp = _lp.RegionLP(E, e)
+            nl = self.mk
+            labels = self._labels_all
+        # the Chebyshev LP matrix [E 1; 0 1] and bounds [e; 1], built once; E is a view
+        # of it (RegionLP.facet changes only the last column and the bounds, and
+        # restores them), e a copy
+        m = nl + npr
+        A = np.empty((m + 1, p + 1))
+        np.divide(h, -nh[:, None], out=A[:nl, :p])
+        A[nl:m, :p] = self.TE
+        A[:, p] = 1.0
+        A[m, :p] = 0.0
+        bu = np.empty(m + 1)
+        np.divide(g, nh, out=bu[:nl])
+        bu[nl:m] = self.Te
+        bu[m] = 1.0
+        E = A[:m, :p]
+        e = bu[:m].copy()
+        rlp = _lp.RegionLP.from_matrix(A, bu)
         center, r = rlp.center()
         if r < self.min_radius:
             return None
@@ -353,20 +391,18 @@ class _Explorer:
         # cheap filter: rows implied by the box
         cand = np.abs(E).sum(axis=1) > e + 1e-12
         cand[-2 * p:] = True
+        if 2 <= p <= self.qhull_max_p:
+            res = self._qhull_facets(data, E, slack, cand)
+            if res is not None:
+                hitrows, restrows = res
+                if restrows.size > 2 * p and self.tune["bounding_box"]:
+                    rest = np.zeros(nrow, bool)
+                    rest[restrows] = True
+                    restrows = np.flatnonzero(self._bounding_box_filter(E, e, rest))
+                return self._facet_rows(data, hitrows, restrows, hull=True)
         is_hit = np.zeros(nrow, bool)
         rest = cand.copy()
-        hull_ok = False
-        if 2 <= p <= self.qhull_max_p:
-            red, vert, V = self._qhull_redundant(E, slack, data["radius"], cand, rest, c)
-            hull_ok = V is not None or red.any() or vert.any()
-            if V is not None:
-                data["vertices"] = V
-            rest &= ~red
-            # a polar hull vertex is a facet; treating one wrongly as a facet only
-            # adds a row to the region, so no LP is spent to confirm it here
-            is_hit |= vert & rest
-            rest &= ~vert
-        if self.tune["ray_shooting"] and not hull_ok:
+        if self.tune["ray_shooting"]:
             # ray shooting from the Chebyshev centre: the first row a ray t = c + s·dir hits
             # (smallest s_j = slack_j / (E_j·dir) over E_j·dir > 0, i.e. the largest
             # (E_j·dir) / slack_j, slack_j >= radius > 0) is a facet.  With the polar hull
@@ -375,27 +411,60 @@ class _Explorer:
             is_hit[np.argmax((E @ self.ray_dirs) / slack[:, None], axis=0)] = True
             rest &= ~is_hit
         if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
-            # bounding box of the region (2p LPs) implies most of the remaining rows
-            lo = np.empty(p)
-            hi = np.empty(p)
-            for k in range(p):
-                ek = np.zeros(p)
-                ek[k] = 1.0
-                _, hi[k] = _lp.lp_max(ek, E, e)
-                _, v = _lp.lp_max(-ek, E, e)
-                lo[k] = -v
-            if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
-                mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
-                rest &= E @ mid + np.abs(E) @ half > e + 1e-12
-        hitrows = np.flatnonzero(is_hit)
-        order = np.concatenate([hitrows, np.flatnonzero(rest)])
+            rest = self._bounding_box_filter(E, e, rest)
+        return self._facet_rows(data, np.flatnonzero(is_hit), np.flatnonzero(rest))
+
+    def _bounding_box_filter(self, E, e, rest):
+        """``rest`` without the rows implied by the region's bounding box (2p LPs)."""
+        p = self.p
+        lo = np.empty(p)
+        hi = np.empty(p)
+        for k in range(p):
+            ek = np.zeros(p)
+            ek[k] = 1.0
+            _, hi[k] = _lp.lp_max(ek, E, e)
+            _, v = _lp.lp_max(-ek, E, e)
+            lo[k] = -v
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+            mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
+            rest = rest & (E @ mid + np.abs(E) @ half > e + 1e-12)
+        return rest
+
+    def _facet_rows(self, data, hitrows, restrows, hull=False):
+        """Facet dictionary from rows known to be facets (``hitrows``: polar hull vertices
+        if ``hull``, else ray hits) and undecided rows (``restrows``, one facet LP each);
+        rows on one hyperplane are grouped."""
+        order = np.concatenate([hitrows, restrows]) if restrows.size else hitrows
         facet_rows = {}
         if order.size == 0:
             return facet_rows
+        one = self._one
+        self.tick()
+        if hull and restrows.size == 0:
+            # every candidate row is a polar hull vertex.  Two rows on one hyperplane
+            # (to 1e-10) have the same polar point, and of coincident points at most one
+            # is a hull vertex; the other would lie on hull facets (distance ~0 > -1e-7)
+            # and be undecided.  So no facet here shares its hyperplane with another row.
+            for j in hitrows.tolist():
+                facet_rows[j] = (one[j], None, None)
+            return facet_rows
+        E, e = data["E"], data["e"]
         # rows on the same hyperplane as each candidate (one product for all candidates)
         same = (E[order] @ E.T > 1 - 1e-10) & (np.abs(e[order][:, None] - e[None, :]) < 1e-10)
         nhit = hitrows.size
-        done = np.zeros(nrow, bool)
+        if np.count_nonzero(same) == order.size:
+            # no two rows on one hyperplane (the usual case): every group is the row itself
+            for j in hitrows.tolist():
+                facet_rows[j] = (one[j], None, None)
+            if restrows.size:
+                rlp = data["rlp"]
+                for j in restrows.tolist():
+                    self.tick()
+                    fc, fr = rlp.facet(j, one[j])
+                    if fr > self.tol_facet:
+                        facet_rows[j] = (one[j], fc, fr)
+            return facet_rows
+        done = np.zeros(E.shape[0], bool)
         rlp = data["rlp"]
         for q, j in enumerate(order.tolist()):
             if done[j]:
@@ -411,39 +480,51 @@ class _Explorer:
                 facet_rows[j] = (dup, fc, fr)
         return facet_rows
 
-    def _qhull_redundant(self, E, slack, radius, cand, rest, center):
-        """Rows certainly redundant by polar duality (Qhull), a filter before any LP.
+    def _qhull_facets(self, data, E, slack, cand):
+        """Facets and undecided rows by polar duality (Qhull), a filter before any LP.
 
         With the interior point c and slacks s = e − E c > 0, row j is redundant iff
-        its polar point q_j = E_j r / s_j lies in the convex hull of the others.  A row
-        is declared redundant only if q_j is not a hull vertex and lies inside every
-        hull facet by a margin (1e-7 relative); all other rows go on to the LPs.
-        Only the ``cand`` rows enter the hull: the others are implied by the box,
-        whose rows are among the candidates, so their polar points are inside it.
+        its polar point q_j = E_j r / s_j lies in the convex hull of the others.  The
+        hull vertices are facets; a row is declared redundant only if q_j is not a hull
+        vertex and lies inside every hull facet by a margin (1e-7 relative); all other
+        rows go on to the LPs.  Only the ``cand`` rows enter the hull: the others are
+        implied by the box, whose rows are among the candidates, so their polar points
+        are inside it.  Returns (facet rows, undecided rows), or ``None`` if Qhull
+        fails; the hull's facets are kept for :meth:`region_vertices`.
         """
         ci = np.flatnonzero(cand)
+        radius = data["radius"]
         Q = E[ci] * (radius / slack[ci])[:, None]
-        nrow = E.shape[0]
         try:
             simplices, eq = _convex_hull(Q)                 # eq: n·x + o <= 0 inside
         except Exception:                                   # Qhull: degenerate / flat input
-            z = np.zeros(nrow, bool)
-            return z, z, None
-        verts = np.zeros(nrow, bool)
-        verts[ci[simplices.ravel()]] = True
-        # polar facets are primal vertices: t = c − r n / o
-        V = None
-        if np.all(eq[:, -1] < -1e-12):
-            V = center + radius * (-eq[:, :-1] / eq[:, -1:])
-        red = np.zeros(nrow, bool)
-        und = rest & ~verts
-        if not und.any():
-            return red, verts, V
-        idx = np.flatnonzero(und)
-        nn = np.sqrt(np.einsum("ij,ij->i", eq[:, :-1], eq[:, :-1]))
-        dist = (E[idx] * (radius / slack[idx])[:, None]) @ (eq[:, :-1] / nn[:, None]).T + eq[:, -1] / nn
-        red[idx[dist.max(axis=1) < -1e-7]] = True        # signed distances, < 0 inside
-        return red, verts, V
+            return None
+        data["hull_eq"] = eq
+        isv = np.zeros(ci.size, bool)
+        isv[simplices.ravel()] = True
+        hit = ci[isv]
+        if hit.size == ci.size:
+            return hit, hit[:0]
+        und = ~isv
+        # Qhull's facet normals are unit vectors: n·q + o is the signed distance
+        dist = Q[und] @ eq[:, :-1].T
+        dist += eq[:, -1]
+        return hit, ci[und][dist.max(axis=1) >= -1e-7]    # signed distances, < 0 inside
+
+    def region_vertices(self, data):
+        """Vertices of a region from its polar hull (``None`` if not known).
+
+        A facet ``n·x + o = 0`` (``o < 0``) of the hull of the polar points is the
+        vertex ``t = c − r n / o`` of the region.
+        """
+        V = data.get("vertices")
+        if V is None:
+            eq = data.get("hull_eq")
+            if eq is None or not np.all(eq[:, -1] < -1e-12):
+                return None
+            V = data["center"] + data["radius"] * (-eq[:, :-1] / eq[:, -1:])
+            data["vertices"] = V
+        return V
 
     def facet_ball(self, data, j, dup):
         return data["rlp"].facet(j, dup)
@@ -469,14 +550,119 @@ class _Explorer:
                     continue
             elif (labels[dup] < 0).any():
                 continue
+            if self.tune["boundary_cache"] and self.on_known_boundary(data["E"][j], data["e"][j]):
+                continue
+            key = None
+            if self.tune["known_neighbours"]:
+                # the rounded hyperplane indexes the regions found beyond it (a key that
+                # misses across a rounding boundary only means the usual geometric step)
+                key = tuple(np.round(np.append(data["E"][j], data["e"][j]), 7).tolist())
+                B = self.covering_known_neighbour(data, j, dup, key)
+                if B is not None:
+                    neighbours.append(B)
+                    continue
             if fc is None:
                 fc, fr = self.facet_ball(data, j, dup)
                 if fr <= self.tol_facet:
                     continue
             self.n_fallback += 1
-            neighbours.extend(self.cover_facet(data, j, dup, fc, fr))
+            found = self.cover_facet(data, j, dup, fc, fr)
+            neighbours.extend(found)
+            if key is not None and found:
+                lst = self.hidx.get(key)
+                if lst is None:
+                    self.hidx[key] = list(found)
+                else:
+                    lst.extend(x for x in found if x not in lst)
         rows = np.array(sorted(facets), dtype=np.intp)
+        adj = self.adj
+        for A2 in neighbours:
+            lst = adj.get(A2)
+            if lst is None:
+                adj[A2] = [AS]
+            else:
+                lst.append(AS)
         return self.record(data, rows), neighbours
+
+    def on_known_boundary(self, nrm, off):
+        """True if the hyperplane ``nrm·t = off`` is certainly a supporting hyperplane of
+        the feasible parameter set K, from the supporting hyperplanes found so far.
+
+        For a stored normal ``n`` with LP value ``v = max_{t∈K} n·t`` and every t in the
+        box ``[-1, 1]^p ⊇ K``, ``nrm·t = n·t + (nrm − n)·t ≤ v + ‖nrm − n‖₁``; so if
+        ``v + ‖nrm − n‖₁ ≤ off + 1e-9`` the boundary LP of :meth:`on_feasible_boundary`
+        would accept this hyperplane too (same tolerance), and the facet lies on ∂K.
+        """
+        k = self._bnd_k
+        if not k:
+            return False
+        bound = np.abs(self._bnd_N[:k] - nrm).sum(axis=1)
+        bound += self._bnd_v[:k]
+        if bound.min() <= off + 1e-9:
+            self.n_boundary_cached += 1
+            return True
+        return False
+
+    def facet_vertices(self, data, j, dup):
+        """Vertices of facet ``j`` from the polar hull (``None`` if unknown or inaccurate)."""
+        memo = data.get("facet_vertices")
+        if memo is None:
+            memo = data["facet_vertices"] = {}
+        elif j in memo:
+            return memo[j]
+        memo[j] = VF = self._facet_vertices(data, j)
+        return VF
+
+    def _facet_vertices(self, data, j):
+        V = self.region_vertices(data)
+        if V is None:
+            return None
+        E, e = data["E"], data["e"]
+        nrm, off = E[j], e[j]
+        onH = np.abs(V @ nrm - off) <= 1e-8
+        if np.count_nonzero(onH) < self.p:
+            return None
+        VF = V[onH]
+        # every row must hold at the facet's vertices (the rows of the facet's own
+        # hyperplane hold to 1e-8 by the selection above)
+        if np.max(E @ VF.T - e[:, None]) > 1e-7:
+            return None                               # inaccurate vertices: do not use
+        return VF
+
+    def covering_known_neighbour(self, data, j, dup, key):
+        """A region already expanded next to this one that covers facet ``j`` entirely.
+
+        Candidates are the regions whose expansion returned this active set and the
+        regions found before beyond a degenerate facet on the same hyperplane (same
+        orientation) of another region (``self.hidx[key]``).  A
+        full-dimensional region B whose Chebyshev centre lies beyond the facet's
+        hyperplane and that contains every vertex of the facet (to 1e-7, the acceptance
+        tolerance of the geometric step) contains, by convexity, the facet and a
+        full-dimensional set just beyond it: B is the neighbour across the whole
+        facet, and nothing of the facet is left to cover.  Returns B or ``None``.
+        """
+        nrm, off = data["E"][j], data["e"][j]
+        cands = self.adj.get(data["AS"]) or []
+        beyond = self.hidx.get(key)
+        if beyond:
+            cands = cands + beyond
+        if not cands:
+            return None
+        VF = None
+        for B in cands:
+            d2 = self.cache.get(B)
+            if not d2:
+                continue
+            if nrm @ d2["center"] - off <= self.tol_in:
+                continue
+            if VF is None:
+                VF = self.facet_vertices(data, j, dup)
+                if VF is None:
+                    return None
+            if np.max(d2["E"] @ VF.T - d2["e"][:, None]) <= 1e-7:
+                self.n_known_cover += 1
+                return B
+        return None
 
     def on_feasible_boundary(self, nrm, off):
         """True if the hyperplane ``nrm·t = off`` supports the feasible parameter set.
@@ -504,7 +690,17 @@ class _Explorer:
         x, flag = _lp._daqp_lp(c, self._bnd_A, self._bnd_bu, self._bnd_sense, bl=self._bnd_bl)
         if flag != 1 and flag != 2:
             return None
-        return float(nrm @ x[self.n:]) <= off + 1e-9
+        v = float(nrm @ x[self.n:])
+        if v <= off + 1e-9:
+            k = self._bnd_k
+            if k == self._bnd_v.size:
+                self._bnd_N = np.vstack([self._bnd_N, np.zeros_like(self._bnd_N)])
+                self._bnd_v = np.concatenate([self._bnd_v, np.zeros_like(self._bnd_v)])
+            self._bnd_N[k] = nrm
+            self._bnd_v[k] = v
+            self._bnd_k = k + 1
+            return True
+        return False
 
     def neighbour_at(self, c, r, nrm, warm=None, off=None):
         """Optimal active set just beyond the facet point c (normal nrm, offset off)."""
@@ -559,13 +755,7 @@ class _Explorer:
         p = self.p
         stack = [(np.zeros((0, p)), np.zeros(0), fc, fr)]
         found = []
-        VF = None
-        V = data.get("vertices") if self.tune["facet_vertices"] else None
-        if V is not None:
-            onH = np.abs(V @ nrm - off) <= 1e-8
-            VF = V[onH] if onH.sum() >= p else None
-            if VF is not None and np.max(Eo @ VF.T - eo[:, None]) > 1e-7:
-                VF = None                               # inaccurate vertices: do not use
+        VF = self.facet_vertices(data, j, dup) if self.tune["facet_vertices"] else None
         pieces = 0
         while stack:
             self.tick()
@@ -633,24 +823,28 @@ class _Explorer:
 
     # ------------------------------------------------------------- output
     def record(self, data, rows):
-        """Region in θ coordinates (primal and dual laws, non-redundant rows)."""
+        """Region in θ coordinates (primal and dual laws, non-redundant rows).
+
+        With ``t = (θ − c)/s`` a law ``Z_t t + Z_0`` in t is ``[K k] = [Z_t Z_0] W`` in θ,
+        ``W = [[diag(1/s), −c/s], [0, 1]]``; a row ``E_t t ≤ e_t`` is
+        ``(E_t/s) θ ≤ e_t + (E_t/s)·c``.  Returns fresh arrays (the region owns them).
+        """
         p = self.p
-        AS = data["AS"]
-        a = np.array(AS, dtype=np.intp)
+        a = np.array(data["AS"], dtype=np.intp)
         Y = data["Y"]
-        Et = data["E"][rows]
-        et = data["e"][rows]
-        s, c = self.sth, self.cth
-        Eth = Et / s
-        eth = et + Eth @ c
-        Z = self.RinvMt[:, a] @ Y - self.Hq if a.size else -self.Hq
-        K = Z[:, :p] / s
-        k = Z[:, p] - K @ c
-        Lt = -(self.sig[a, None] * Y)
-        L = Lt[:, :p] / s
-        l = Lt[:, p] - L @ c
-        return (Eth, eth, K, k, L, l, tuple(self.kept[a].tolist()), c + s * data["center"],
-                data["radius"])
+        Eth = data["E"][rows] * self._inv_s
+        eth = Eth @ self.cth
+        eth += data["e"][rows]
+        if a.size:
+            YW = Y @ self._W
+            Z = self.RinvMt[:, a] @ YW
+            Z -= self._HqW
+            Lt = YW * (-self.sig[a])[:, None]
+        else:
+            Z = -self._HqW
+            Lt = np.zeros((0, p + 1))
+        return (Eth, eth, Z[:, :p].copy(), Z[:, p].copy(), Lt[:, :p].copy(), Lt[:, p].copy(),
+                tuple(self.kept[a].tolist()), self.cth + self.sth * data["center"], data["radius"])
 
     # ------------------------------------------------------------ start
     def initial_active_set(self):
@@ -706,9 +900,9 @@ class _Explorer:
 
 def _toggle(AS, i):
     """The sorted tuple AS with i removed if present, else inserted."""
-    if i in AS:
-        return tuple(x for x in AS if x != i)
     k = bisect.bisect_left(AS, i)
+    if k < len(AS) and AS[k] == i:
+        return AS[:k] + AS[k + 1:]
     return AS[:k] + (i,) + AS[k:]
 
 
@@ -817,8 +1011,10 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     tuning : dict, optional
         Switch individual accelerations off (for benchmarking them), e.g.
         ``{"polar_hull": False}``; keys ``ray_shooting``, ``polar_hull``,
-        ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``
-        (all on by default).
+        ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``,
+        ``boundary_cache``, ``known_neighbours``, ``blas_single_thread`` (all on by
+        default; the last runs the call with single-threaded BLAS, see
+        ``docs/mpqp.md`` §4).
         The result does not depend on them.
 
     Returns
@@ -843,6 +1039,16 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     if not (min_radius > 0):
         raise ValueError(f"min_radius must be positive, got {min_radius!r}")
     t_start = time.perf_counter()
+    tuning = dict(tuning or {})
+    one_thread = bool(tuning.pop("blas_single_thread", True))
+    with (_blas.single_threaded() if one_thread else contextlib.nullcontext()):
+        return _solve(prob, max_regions, time_limit, progress, workers, regularize, min_radius, seed,
+                      tuning, t_start)
+
+
+def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_radius, seed, tuning,
+           t_start):
+    """The exploration of :func:`solve` (arguments validated there)."""
     deadline = None if time_limit is None else t_start + float(time_limit)
     ex = _Explorer(prob, regularize, min_radius, seed, tuning)
     ex.deadline = deadline
@@ -937,7 +1143,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         bar.close()
     if max_regions is not None and len(records) > max_regions:
         records = records[:max_regions]
-    regions = tuple(CriticalRegion._trusted(*r) for r in records)
+    regions = tuple(CriticalRegion._trusted(*r, copy=False) for r in records)
     elapsed = time.perf_counter() - t_start
     stats = dict(seconds=elapsed, regions=len(regions), queued=len(queue),
                  lps_daqp=_lp.LPStats.daqp - lp0[0] + extra[0], lps_highs=_lp.LPStats.highs - lp0[1] + extra[1],
@@ -948,8 +1154,8 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
                  else f"region budget {max_regions}")
         warnings.warn(f"mpQP exploration stopped early ({status}: {limit}): {len(regions)} regions kept, "
                       f"{len(queue)} optimal active sets still queued; the partition is partial",
-                      IncompleteSolutionWarning, stacklevel=2)
+                      IncompleteSolutionWarning, stacklevel=3)
     if stats["unresolved_facets"]:
         warnings.warn(f"{stats['unresolved_facets']} facet pieces could not be resolved numerically; "
-                      f"the partition may have gaps there", RuntimeWarning, stacklevel=2)
+                      f"the partition may have gaps there", RuntimeWarning, stacklevel=3)
     return MPQPSolution(prob, regions, status, stats)
