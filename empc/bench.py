@@ -761,6 +761,23 @@ def split_segments(dis: Disassembly, pcs: np.ndarray, mark_addr: int, category_o
     return Segments(ins[1:, sl].sum(axis=0), clo[1:, sl].sum(axis=0), chi[1:, sl].sum(axis=0), by)
 
 
+def split_init_calls(seg: Segments, run_lengths: list[int]) -> tuple[Segments, Segments]:
+    """Separate the init calls from a controller trace: ``(the other calls, the inits)``.
+
+    The controller harness measures ``<name>_init`` before each run as a call of its own, then
+    the run's steps: init ``r`` is call ``r + sum(run_lengths[:r])``. Init runs once before a
+    run, not in a sample, so it belongs to no sample's cost.
+    """
+    starts = np.cumsum([0, *run_lengths[:-1]]) + np.arange(len(run_lengths))
+    keep = np.ones(seg.instructions.size, bool)
+    keep[starts] = False
+
+    def pick(mask):
+        return Segments(seg.instructions[mask], seg.cycles_lo[mask], seg.cycles_hi[mask],
+                        {c: tuple(a[mask] for a in v) for c, v in seg.by_category.items()})
+    return pick(keep), pick(~keep)
+
+
 def measure_target(tools: Tools, elf: Path, groups: dict, log=None):
     """Run ``elf`` under qemu and count every call between ``bench_mark()`` calls.
 
@@ -1090,8 +1107,11 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     stack_words, out_words = parse_console(console)
     n_samples = sum(r.y.shape[0] for r in recs)
     n_law = sum(th.shape[0] for _, th, _, _ in law_sets)
-    if seg.instructions.size != n_samples + n_law:
-        raise BenchError(f"qemu trace: {seg.instructions.size} measured calls, expected {n_samples + n_law}")
+    n_calls = len(recs) + n_samples + n_law
+    if seg.instructions.size != n_calls:
+        raise BenchError(f"qemu trace: {seg.instructions.size} measured calls, expected {n_calls}")
+    # the harness measures the controller's init before each run as a call of its own
+    seg, seg_init = split_init_calls(seg, [r.y.shape[0] for r in recs])
     step_words = out_words[: n_samples * (nu + 2)].reshape(n_samples, nu + 2)
     m4_u_matches = bool(np.array_equal(step_words[:, :nu], u_cffi))
     m4_matches_host = bool(np.array_equal(step_words, host_words))
@@ -1269,6 +1289,9 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "m4_law_instructions_max": law_worst_i, "m4_rest_instructions_max": int(rest_i.max()),
         "m4_cycles_est_max": worst_hi, "m4_cycles_est_low_of_max": worst_lo,
         "m4_cycles_est_median": float(np.median(hi_step)),
+        # the controller's init before each run, measured on its own (no sample's cost)
+        "m4_init_instructions_max": int(seg_init.instructions.max()),
+        "m4_init_cycles_est_max": int(seg_init.cycles_hi.max()),
         "m4_u_matches_cffi": m4_u_matches, "m4_outputs_match_host": m4_matches_host,
         "m4_instructions_by_part": breakdown,
         "worst_case_laws": law_direct,

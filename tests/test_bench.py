@@ -114,6 +114,9 @@ def test_bench_json_keys_and_consistency(quick_run):
     assert doc["m4_instructions_max"] >= max(s["m4_instructions_max"] for s in doc["per_scenario"])
     assert doc["m4_instructions_max"] <= doc["m4_rest_instructions_max"] + doc["m4_law_instructions_max"]
     assert doc["host_step_ns_max"] >= doc["host_step_ns_median"] > 0
+    # init is measured as a call of its own, outside every sample
+    assert len(doc["m4_instructions_samples"]) == sum(s["samples"] for s in doc["per_scenario"])
+    assert doc["m4_init_cycles_est_max"] >= doc["m4_init_instructions_max"] > 0
     names = {s["name"] for s in doc["per_scenario"]}
     assert {"nominal", "soft_joint_kj11", "stiff_operator"} <= names and any(n.startswith("noisy") for n in names)
     assert doc["flash_bytes"] > doc["size"]["text"] // 2 and doc["ram_bytes"] >= doc["state_bytes"] > 0

@@ -4,7 +4,9 @@
  *        phase's explicit law directly at chosen parameters (the deepest tree leaves).
  *
  * One bench_mark() before every measured call and one after the last: the instruction
- * counter attributes everything between two marks to that call. Results go to a RAM table
+ * counter attributes everything between two marks to that call. The controller's init before
+ * each run is a measured call of its own (a mark before it), so that it is never counted in
+ * the last sample of the run before. Results go to a RAM table
  * and are printed (semihosting) after the last mark, so printing is never counted.
  * bench_config.h and bench_data.c are written by empc.bench for the controller at hand.
  */
@@ -31,6 +33,7 @@ int main(void)
     uint32_t sp_main;
     __asm volatile("mov %0, sp" : "=r"(sp_main));
     for (r = 0u; r < bench_n_runs; ++r) {
+        bench_mark();
         if (BENCH_INIT(&bench_state) != 0u) {
             bench_puts("init failed\n");
             return 1;
