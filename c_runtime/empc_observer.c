@@ -316,21 +316,53 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 /* Calls after init check only the header against the table (init has checked the table): the
  * modes and the reset tags must be in range, so a corrupted header can never index outside
  * the tables. */
+/* 1 when the tag is out of range: -1 -> 0 (none), 0 .. n_resets-1 -> 1 .. n_resets; anything
+ * else is larger */
+#define EMPC_OBS_TAG_BAD(tag, nr) ((uint32_t)((uint32_t)((int32_t)(tag) + 1) > (nr)))
+
 static int hdr_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
 {
     const uint32_t d = t->delay;
     const uint32_t nr = t->n_resets;
-    uint32_t j;
+    const int8_t *tag = h->tag;
+    uint32_t bad = 0u;
+    uint32_t n;
     if (h->mode >= t->n_modes || h->mode_delayed >= t->n_modes || d > EMPC_OBS_MAX_DELAY) {
         return 0;
     }
-    for (j = 0u; j < d; ++j) {
-        /* -1 -> 0 (none), 0 .. n_resets-1 -> 1 .. n_resets; anything else is larger */
-        if ((uint32_t)((int32_t)h->tag[j] + 1) > nr) {
-            return 0;
-        }
+    /* every tag, without a branch per tag: up to 8 without a loop (as copy_f32) */
+    for (n = d; n > 8u; --n) {
+        bad |= EMPC_OBS_TAG_BAD(*tag++, nr);
     }
-    return 1;
+    switch (n) {
+    case 8u:
+        bad |= EMPC_OBS_TAG_BAD(tag[7], nr);
+        /* fall through */
+    case 7u:
+        bad |= EMPC_OBS_TAG_BAD(tag[6], nr);
+        /* fall through */
+    case 6u:
+        bad |= EMPC_OBS_TAG_BAD(tag[5], nr);
+        /* fall through */
+    case 5u:
+        bad |= EMPC_OBS_TAG_BAD(tag[4], nr);
+        /* fall through */
+    case 4u:
+        bad |= EMPC_OBS_TAG_BAD(tag[3], nr);
+        /* fall through */
+    case 3u:
+        bad |= EMPC_OBS_TAG_BAD(tag[2], nr);
+        /* fall through */
+    case 2u:
+        bad |= EMPC_OBS_TAG_BAD(tag[1], nr);
+        /* fall through */
+    case 1u:
+        bad |= EMPC_OBS_TAG_BAD(tag[0], nr);
+        break;
+    default:
+        break;
+    }
+    return bad == 0u;
 }
 
 /* tag[j] = tag[j + 1] for j < n, ascending (as copy_f32) */
@@ -417,8 +449,9 @@ static inline void copy_f32(float *dst, const float *src, uint32_t n)
 /*
  * Dense operators are stored column-major: entry (i, j) of an n-row operator at M[j * n + i],
  * the columns of the a part first, then those of the b part. Every output row i is ONE
- * sequential float accumulator,
- *   acc = +0; acc += M_i0 a_0; ...; acc += M_i(na-1) a_(na-1); acc += M_i(na) b_0; ...; acc += c_i,
+ * sequential float accumulator that starts from the first product (na >= 1: every operator has
+ * a column on a, init refuses a mode with no state and a table with no measurement),
+ *   acc = M_i0 a_0; acc += M_i1 a_1; ...; acc += M_i(na) b_0; ...; acc += c_i,
  * one rounding per product and per sum in exactly this order (that of
  * empc.observer.reference._mv). A kernel carries K <= 8 rows at once (each a_j, b_j is
  * loaded once, the column's K entries are adjacent; one kernel per K, so no row is padded)
@@ -439,6 +472,20 @@ static inline void copy_f32(float *dst, const float *src, uint32_t n)
         if ((K) > 6) { S##6 += p_[6] * x_; }                                                \
         if ((K) > 7) { S##7 += p_[7] * x_; }                                                \
         o += ld;                                                                            \
+    } while (0)
+
+/* the accumulators of the first column: S_i = M_i0 x (a sum that starts from +0 would cost an
+ * addition per row and differ only in the sign of a zero) */
+#define EMPC_CM_FIRST(K, S, P, x_)                                                          \
+    do {                                                                                    \
+        S##0 = (P)[0] * (x_);                                                               \
+        if ((K) > 1) { S##1 = (P)[1] * (x_); }                                              \
+        if ((K) > 2) { S##2 = (P)[2] * (x_); }                                              \
+        if ((K) > 3) { S##3 = (P)[3] * (x_); }                                              \
+        if ((K) > 4) { S##4 = (P)[4] * (x_); }                                              \
+        if ((K) > 5) { S##5 = (P)[5] * (x_); }                                              \
+        if ((K) > 6) { S##6 = (P)[6] * (x_); }                                              \
+        if ((K) > 7) { S##7 = (P)[7] * (x_); }                                              \
     } while (0)
 
 /* n columns of the input v (pointer advanced) */
@@ -489,9 +536,11 @@ static inline void copy_f32(float *dst, const float *src, uint32_t n)
     static EMPC_NOINLINE void NAME(const float *M, uint32_t ld, const float *a, uint32_t na, \
                                    const float *b, uint32_t nb, const float *c, float *out) \
     {                                                                                       \
-        uint32_t o = 0u; /* offset of the column: a pointer never steps past the table */  \
+        uint32_t o = ld; /* offset of the column: a pointer never steps past the table */  \
+        const float a0_ = *a++;                                                             \
         EMPC_CM_DECL(s);                                                                    \
-        EMPC_CM_COLS(K, s, a, na);                                                          \
+        EMPC_CM_FIRST(K, s, M, a0_);                                                        \
+        EMPC_CM_COLS(K, s, a, na - 1u);                                                     \
         if (nb != 0u) {                                                                     \
             EMPC_CM_COLS(K, s, b, nb);                                                      \
         }                                                                                   \
@@ -606,11 +655,14 @@ typedef struct {
     {                                                                                       \
         const float *M = jb->A + i;                                                         \
         const float *B = jb->B + i;                                                         \
-        uint32_t o = 0u;                                                                    \
+        uint32_t o = ld;                                                                    \
         uint32_t j;                                                                         \
+        const float a0_ = *a++;                                                             \
         EMPC_CM_DECL(s);                                                                    \
         EMPC_CM_DECL(t);                                                                    \
-        for (j = na; j != 0u; --j) {                                                        \
+        EMPC_CM_FIRST(K, s, M, a0_);                                                        \
+        EMPC_CM_FIRST(K, t, B, a0_);                                                        \
+        for (j = na - 1u; j != 0u; --j) {                                                   \
             EMPC_CM2_MAC(K, *a++);                                                          \
         }                                                                                   \
         for (j = jb->nbB; j != 0u; --j) {                                                   \
@@ -723,26 +775,21 @@ static EMPC_INLINE void segment2_f32(const empc_obs_f32_table_t *t, const empc_o
 }
 
 /* Reset r on (x, e) (x: the source mode's state) into xo (the target's x+) and e (updated in
- * place: e += off); tmp (ny values) holds the offsets. xo and tmp must not alias x or e. The
- * indices are those init checked (see empc_sparse_f32_t). */
+ * place: e += off); tmp (ny values) holds the offsets and must not alias x, e or xo. xo must
+ * not alias x or e, except xo == x with in_place when the operator allows it (op.in_place,
+ * see empc_sparse_f32_t): then the last n_same x copies, each of its own row, are skipped. The
+ * indices are the generator's (see empc_sparse_f32_t). */
 static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
-                               float *xo, float *tmp)
+                               float *xo, float *tmp, int in_place)
 {
     const empc_obs_reset_f32_t *rs = &t->resets[r];
     const empc_sparse_f32_t *op = &rs->op;
-    const uint8_t *p = op->copy;
+    const uint8_t *p = op->row;
     const uint8_t *col = op->col;
     const float *v = op->v;
     const uint32_t n_row = op->n_row;
-    const uint32_t n_x_rows = n_row - op->n_off;
+    const uint32_t n_off = op->n_off;
     uint32_t k;
-    for (k = op->n_copy_x; k != 0u; --k, p += 2) {
-        xo[p[0]] = x[p[1]];
-    }
-    for (k = op->n_copy_e; k != 0u; --k, p += 2) {
-        xo[p[0]] = e[p[1]];
-    }
-    p = op->row;
     for (k = 0u; k < n_row; ++k, p += 4) {
         float acc = 0.0f;
         uint32_t n;
@@ -755,17 +802,25 @@ static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const f
         if (p[3] != 0u) {
             acc += *v++;
         }
-        /* x+ rows into xo; the offsets read the old e too: into tmp, e += off after */
-        if (k < n_x_rows) {
-            xo[p[0]] = acc;
+        /* the offsets read the old e too: into tmp, e += off after; x+ rows into xo */
+        if (k < n_off) {
+            tmp[k] = acc;
         } else {
-            tmp[k - n_x_rows] = acc;
+            xo[p[0]] = acc;
         }
     }
-    if (op->n_off != 0u) {
+    p = op->copy;
+    for (k = in_place ? (uint32_t)op->n_copy_x - op->n_same : op->n_copy_x; k != 0u; --k, p += 2) {
+        xo[p[0]] = x[p[1]];
+    }
+    p = op->copy + 2u * op->n_copy_x;
+    for (k = op->n_copy_e; k != 0u; --k, p += 2) {
+        xo[p[0]] = e[p[1]];
+    }
+    if (n_off != 0u) {
         const uint32_t nt = t->modes[rs->target].nx;
-        p = op->row + 4u * n_x_rows;
-        for (k = 0u; k < op->n_off; ++k, p += 4) {
+        p = op->row;
+        for (k = 0u; k < n_off; ++k, p += 4) {
             e[p[0] - nt] += tmp[k];
         }
     }
@@ -783,14 +838,14 @@ static int table_f32_ok(const empc_obs_f32_table_t *t)
 {
     const obs_layout_t LY = obs_layout(TQ_ARGS);
     uint32_t q;
-    if (t->delay > EMPC_OBS_MAX_DELAY || t->mem_len < LY.len || t->n_modes == 0u ||
+    if (t->delay > EMPC_OBS_MAX_DELAY || t->mem_len < LY.len || t->n_modes == 0u || t->ny == 0u ||
         t->at.ub != LY.ub || t->at.e != LY.e || t->at.en != LY.en || t->at.w1 != LY.w1 ||
         t->at.w2 != LY.w2 || t->at.xn != LY.xn) {
         return 0;
     }
     for (q = 0u; q < t->n_modes; ++q) {
         const empc_obs_mode_f32_t *m = &t->modes[q];
-        if (m->nx > t->nx_max || (m->nd != 0u && (m->nd != t->nu || t->delay == 0u))) {
+        if (m->nx == 0u || m->nx > t->nx_max || (m->nd != 0u && (m->nd != t->nu || t->delay == 0u))) {
             return 0;
         }
     }
@@ -798,6 +853,7 @@ static int table_f32_ok(const empc_obs_f32_table_t *t)
         const empc_obs_reset_f32_t *rs = &t->resets[q];
         if (rs->source >= t->n_modes || rs->target >= t->n_modes ||
             rs->op.n_x != t->modes[rs->source].nx || rs->op.n_off > rs->op.n_row ||
+            rs->op.n_same > rs->op.n_copy_x ||
             (rs->G != 0 && (t->delay == 0u || rs->Q == 0 || rs->n_goff > t->ny))) {
             return 0;
         }
@@ -979,7 +1035,7 @@ static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float 
     }
     if (end == 0u) {
         segment_f32(t, &t->modes[q], 1u, src, ub, w1);
-        q = apply_reset_f32(t, (uint8_t)h->tag[0], w1, en, xn, tmp);
+        q = apply_reset_f32(t, (uint8_t)h->tag[0], w1, en, xn, tmp, 0);
         copy_f32(xn + t->nx_max, en, t->ny);
         /* input() meets a reset with Q through Q (other roundings): nothing cached then */
         h->cached = (t->resets[(uint8_t)h->tag[0]].G != 0) ? 0u : 2u;
@@ -987,7 +1043,7 @@ static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float 
     } else {
         segment2_f32(t, &t->modes[q], end + 1u, src, ub, w1, xn);
         h->cached = 1u;
-        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, tmp);
+        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, tmp, 0);
         src = w2;
     }
     for (pos = end + 1u; pos < d; pos = end + 1u) {
@@ -1000,7 +1056,7 @@ static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float 
             return;
         }
         segment_f32(t, &t->modes[q], end + 1u - pos, src, ub + pos * nu, w1);
-        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, tmp);
+        q = apply_reset_f32(t, (uint8_t)h->tag[end], w1, en, w2, tmp, 0);
         src = w2;
     }
     copy_f32(xhat, src, t->modes[q].nx);
@@ -1069,13 +1125,18 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
         return EMPC_STATUS_BAD_ARG;
     }
     nt = t->modes[rs->target].nx;
-    (void)apply_reset_f32(t, r, xhat, mem + t->at.en, w2, mem + t->at.w1 + t->nx_max);
-    copy_f32(xhat, w2, nt);
+    if (rs->op.in_place != 0u) {
+        /* x+ written over xhat: no copy of the unchanged rows, no copy back */
+        (void)apply_reset_f32(t, r, xhat, mem + t->at.en, xhat, mem + t->at.w1 + t->nx_max, 1);
+    } else {
+        (void)apply_reset_f32(t, r, xhat, mem + t->at.en, w2, mem + t->at.w1 + t->nx_max, 0);
+        copy_f32(xhat, w2, nt);
+    }
     if (t->delay > 0u) {
         h->tag[t->delay - 1u] = (int8_t)r;
     } else {
         copy_f32(mem + t->at.e, mem + t->at.en, t->ny);
-        copy_f32(mem + t->nx_max, w2, nt);
+        copy_f32(mem + t->nx_max, xhat, nt);
         h->mode_delayed = rs->target;
         h->cached = 0u;
     }
@@ -1115,7 +1176,7 @@ static EMPC_NOINLINE void delayed_step_f32(const empc_obs_f32_table_t *t, empc_o
             segment_f32(t, &t->modes[h->mode_delayed], 1u, mem + t->nx_max, ub, w1);
             x1 = w1;
         }
-        h->mode_delayed = apply_reset_f32(t, (uint8_t)t0, x1, e, w2, w1 + t->nx_max);
+        h->mode_delayed = apply_reset_f32(t, (uint8_t)t0, x1, e, w2, w1 + t->nx_max, 0);
         copy_f32(mem, w2, t->modes[h->mode_delayed].nx);
     }
 }

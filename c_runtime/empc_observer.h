@@ -160,20 +160,27 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
 
 /** Sparse reset operator, float32, on the two inputs x (n_x values) and e. Rows 0 .. nt-1 give
  *  x+ (nt = the target mode's nx), rows nt .. nt+ny-1 the offset off (e+ = e + off).
- *  - x+ rows that are an exact copy of one input (one coefficient 1, no constant): pairs
- *    (row, index) in copy, the n_copy_x copies of an x entry first, then the n_copy_e of an e entry;
- *  - n_row computed rows, those of x+ first, then the n_off offset rows that are not all zero:
- *    quadruples (row, terms on x, terms on e, 1 if a constant follows) in row; the terms' input
- *    indices in col (ascending, those into x first), their coefficients in v with each row's
- *    constant after its terms. A computed row is the sequential sum
+ *  - n_row computed rows, first the n_off offset rows that are not all zero, then the x+ rows
+ *    that are not copies: quadruples (row, terms on x, terms on e, 1 if a constant follows) in
+ *    row; the terms' input indices in col (ascending, those into x first), their coefficients
+ *    in v with each row's constant after its terms. A computed row is the sequential sum
  *    ((+0 + v_0 in_0) + v_1 in_1 ...) + const, the order of the dense row with the exact zeros
- *    left out. An offset row that is all zero is not stored: e keeps its value exactly. */
+ *    left out. An offset row that is all zero is not stored: e keeps its value exactly.
+ *  - x+ rows that are an exact copy of one input (one coefficient 1, no constant): pairs
+ *    (row, index) in copy, the n_copy_x copies of an x entry first (the last n_same of them
+ *    each of its own row, x+_i = x_i), then the n_copy_e of an e entry.
+ *  apply_reset_f32 evaluates the computed rows, then the copies, in the order stored. */
 typedef struct {
     uint8_t n_x;
     uint8_t n_copy_x;
     uint8_t n_copy_e;
     uint8_t n_row;
-    uint8_t n_off;        /**< the last n_off computed rows are offset rows */
+    uint8_t n_off;        /**< the first n_off computed rows are offset rows */
+    uint8_t n_same;       /**< the last n_same x copies are each of its own row */
+    uint8_t in_place;     /**< 1: the operator may be evaluated over its input, x+ written over x
+                               (the generator decides, empc.codegen.observer._sparse): in the
+                               order of evaluation no row reads an x entry that an earlier row
+                               has written. That evaluation skips the last n_same x copies. */
     const uint8_t *copy;  /**< 2 (n_copy_x + n_copy_e) */
     const uint8_t *row;   /**< 4 n_row */
     const uint8_t *col;   /**< the terms */

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -108,3 +109,65 @@ def test_write_directory_is_atomic(tmp_path):
     write_directory(out, {"c.c": "z\n"})
     assert [p.name for p in out.iterdir()] == ["c.c"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gen"]
+
+
+def _reset(R, r=None, E=None, ny=1):
+    """A bare reset operator (the fields reset_rows reads), x⁺ = R x + r, e⁺ = e + E x."""
+    R = np.asarray(R, float)
+    nt, ns = R.shape
+    return SimpleNamespace(R=R, R_e=np.zeros((nt, ny)), r=np.zeros(nt) if r is None else np.asarray(r, float),
+                           E=np.zeros((ny, ns)) if E is None else np.asarray(E, float),
+                           E_e=np.zeros((ny, ny)), s=np.zeros(ny))
+
+
+@pytest.mark.parametrize("R, r, E, in_place, n_same", [
+    # rows kept, a row computed from an entry that is dropped, a compaction (x4 into row 2):
+    # the computed rows read before the copies write
+    ([[1, 0, 0, 0], [0, 1, 0, -55], [0, 0, 1, 0]], None, [[0, 0, 0, 55]], 1, 2),
+    ([[1, 0, 0, 0, 0], [0, 1, 0, -55, 0], [0, 0, 0, 0, 1]], None, [[0, 0, 0, 55, 0]], 1, 1),
+    # a swap: the second copy would read the entry the first one wrote
+    ([[0, 1], [1, 0]], None, None, 0, 0),
+    # a computed row reads the row an earlier computed row wrote
+    ([[2, 0], [1, 1]], None, None, 0, 0),
+    # a copy reads the row a computed row wrote
+    ([[1, 1, 0], [1, 0, 0]], None, None, 0, 0),
+    # identity plus constants: nothing is copied
+    (np.eye(3), [1.0, 0, -2.0], None, 1, 1),
+])
+def test_reset_operator_in_place_only_when_no_row_reads_a_written_entry(R, r, E, in_place, n_same):
+    from empc.codegen.observer import _sparse
+    from empc.observer.reference import reset_rows
+
+    rs = _reset(R, r, E)
+    arrays = []
+    op = _sparse("r", rs, rs.R.shape[1], arrays)
+    assert (op["in_place"], op["n_same"]) == (in_place, n_same)
+    # evaluate the stored operator as apply_reset_f32 does, over its input when in place
+    a = {d["name"]: d["values"] for d in arrays}
+    x = np.array([3.0, -5.0, 7.0, 11.0, 13.0][: rs.R.shape[1]], np.float32)
+    e = np.array([0.5], np.float32)
+    nt = rs.R.shape[0]
+    xo = x.copy() if in_place else np.zeros(max(nt, x.size), np.float32)
+    xin = xo if in_place else x
+    tmp, col, v, p = [], iter(a["r_col"]), iter(a["r_v"]), a["r_row"]
+    for k in range(op["n_row"]):
+        i, ntx, nte, hc = p[4 * k: 4 * k + 4]
+        acc = np.float32(0)
+        for _ in range(ntx):
+            acc = np.float32(acc + np.float32(next(v)) * xin[next(col)])
+        for _ in range(nte):
+            acc = np.float32(acc + np.float32(next(v)) * e[next(col)])
+        if hc:
+            acc = np.float32(acc + np.float32(next(v)))
+        if k < op["n_off"]:
+            tmp.append(acc)
+        else:
+            xo[i] = acc
+    cp = a["r_copy"]
+    n_x = op["n_copy_x"] - (op["n_same"] if in_place else 0)
+    for k in range(n_x):
+        xo[cp[2 * k]] = xin[cp[2 * k + 1]]
+    expect = (rs.R @ x.astype(float) + rs.r).astype(np.float32)
+    assert np.array_equal(xo[:nt], expect)
+    copy, rows, n_off = reset_rows(rs, np.float32)
+    assert op["n_row"] == len(rows) and op["n_off"] == n_off and op["n_copy_x"] == len(copy)

@@ -81,14 +81,34 @@ def _affine(prefix: str, op: AffineQ31, arrays: list) -> dict:
 
 
 def _sparse(prefix: str, reset, nx_source: int, farrays: list) -> dict:
-    """Float32 reset operator (``empc_sparse_f32_t``) from :func:`~empc.observer.reference.reset_rows`:
-    the copy rows (of an ``x`` entry, then of an ``e`` entry), the computed rows (x⁺ rows, then
-    the offset rows that are not all zero) with their terms (on ``x``, then on ``e``) and
-    constants."""
+    """Float32 reset operator (``empc_sparse_f32_t``) from :func:`~empc.observer.reference.reset_rows`.
+
+    The computed rows (the offset rows that are not all zero, then the x⁺ rows that are not
+    copies) with their terms (on ``x``, then on ``e``) and constants; then the copy rows: of an
+    ``x`` entry (those of another row first, then the ``n_same`` of their own row, x⁺ᵢ = xᵢ),
+    then of an ``e`` entry. ``apply_reset_f32`` evaluates them in this order.
+
+    ``in_place`` is 1 when that evaluation may write x⁺ over its input ``x``: no row reads an
+    ``x`` entry that an earlier row has written (a row reads all its inputs before it writes).
+    Then every row reads what the copying evaluation reads, the result is the same bit for bit,
+    and the ``n_same`` copies of a row onto itself can be skipped.
+    """
     copy, rows, n_off = reset_rows(reset, np.float32)
     nx = nx_source
-    cx = [(i, j) for i, j in copy if j < nx]
+    nt = reset.R.shape[0]
+    rows = rows[len(rows) - n_off:] + rows[:len(rows) - n_off]     # offset rows first
+    cx = [(i, j) for i, j in copy if j < nx and i != j] + [(i, j) for i, j in copy if j < nx and i == j]
     ce = [(i, j - nx) for i, j in copy if j >= nx]
+    n_same = sum(1 for i, j in cx if i == j)
+    written: set[int] = set()
+    in_place = True
+    for i, terms, _ in rows:
+        in_place &= not any(j in written for j, _ in terms if j < nx)
+        if i < nt:
+            written.add(i)
+    for i, j in cx[:len(cx) - n_same]:
+        in_place &= j not in written
+        written.add(i)
     cp, rw, col, v = [], [], [], []
     for i, j in cx + ce:
         cp += [i, j]
@@ -105,6 +125,7 @@ def _sparse(prefix: str, reset, nx_source: int, farrays: list) -> dict:
                 dict(ctype="uint8_t", name=f"{prefix}_col", values=col, fmt="u8"),
                 dict(ctype="float32_t", name=f"{prefix}_v", values=v, fmt="f32")]
     return dict(n_x=nx_source, n_copy_x=len(cx), n_copy_e=len(ce), n_row=len(rows), n_off=n_off,
+                n_same=n_same, in_place=int(in_place),
                 copies=f"{prefix}_copy", row=f"{prefix}_row", col=f"{prefix}_col", v=f"{prefix}_v")
 
 

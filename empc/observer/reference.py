@@ -69,13 +69,16 @@ def _mv(A: np.ndarray, x: np.ndarray, B: np.ndarray | None = None, u: np.ndarray
     """``A x + B u + c`` accumulated column by column in the array dtype.
 
     The order (``A`` columns, then ``B`` columns, then ``c``; one rounding per product and per
-    sum, starting from ``+0``) is the order of ``mv_f32`` in ``c_runtime/empc_observer.c``
-    (which carries several rows at once but never reassociates a row), so with float32 the
-    result is bit-identical to the C compiled without floating-point contraction.
+    sum, starting from the first product ``A[:, 0] x_0``) is the order of the dense kernels
+    (``cm_f32``) in ``c_runtime/empc_observer.c`` (which carry several rows at once but never
+    reassociate a row), so with float32 the result is bit-identical to the C compiled without
+    floating-point contraction. ``A`` has at least one column.
     """
     dt = A.dtype.type
-    acc = np.zeros(A.shape[0], A.dtype)
-    for j in range(A.shape[1]):
+    if A.shape[1] == 0:
+        raise ValueError("_mv: the operator needs at least one column on x")
+    acc = A[:, 0] * dt(x[0])
+    for j in range(1, A.shape[1]):
         acc = acc + A[:, j] * dt(x[j])
     if B is not None:
         for j in range(B.shape[1]):

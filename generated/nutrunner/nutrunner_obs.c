@@ -802,14 +802,14 @@ static const uint8_t nutrunner_obs_r0_f32_copy[10] = {
     5u, 5u, 6u, 6u
 };
 static const uint8_t nutrunner_obs_r0_f32_row[12] = {
-    1u, 1u, 0u, 1u, 3u, 1u,
-    0u, 1u, 11u, 0u, 0u, 1u
+    11u, 0u, 0u, 1u, 1u, 1u,
+    0u, 1u, 3u, 1u, 0u, 1u
 };
 static const uint8_t nutrunner_obs_r0_f32_col[2] = {
     1u, 3u
 };
 static const float32_t nutrunner_obs_r0_f32_v[5] = {
-    1.0f, -345.575195f, 1.0f, -6.28318548f, 345.575195f
+    345.575195f, 1.0f, -345.575195f, 1.0f, -6.28318548f
 };
 static const float32_t nutrunner_obs_r0_Q_f32[56] = {
     0.207879573f, 8.20037312e-05f, 0.523548424f, 1.47095432e-06f, 0.00946596265f, 4.30789883e-11f,
@@ -901,18 +901,18 @@ static const float32_t nutrunner_obs_r0_goff_f32[4] = {
     345.575195f, 345.575195f, 345.575195f, 345.575195f
 };
 static const uint8_t nutrunner_obs_r1_f32_copy[8] = {
-    0u, 0u, 2u, 2u, 3u, 5u,
-    4u, 6u
+    3u, 5u, 4u, 6u, 0u, 0u,
+    2u, 2u
 };
 static const uint8_t nutrunner_obs_r1_f32_row[8] = {
-    1u, 2u, 0u, 0u, 9u, 1u,
+    9u, 1u, 0u, 0u, 1u, 2u,
     0u, 0u
 };
 static const uint8_t nutrunner_obs_r1_f32_col[3] = {
-    1u, 3u, 3u
+    3u, 1u, 3u
 };
 static const float32_t nutrunner_obs_r1_f32_v[3] = {
-    1.0f, -55.0f, 55.0f
+    55.0f, 1.0f, -55.0f
 };
 static const float32_t nutrunner_obs_r1_Q_f32[40] = {
     0.207879573f, 1.24515986e-06f, 0.523500204f, 4.56770351e-11f, 3.45886463e-07f, 0.0f,
@@ -1057,17 +1057,17 @@ static const empc_obs_mode_f32_t nutrunner_obs_f32_modes[4] = {
 static const empc_obs_reset_f32_t nutrunner_obs_f32_resets[3] = {
     { /* snug */
         0u, 1u,
-        { 7u, 5u, 0u, 3u, 1u, nutrunner_obs_r0_f32_copy, nutrunner_obs_r0_f32_row, nutrunner_obs_r0_f32_col, nutrunner_obs_r0_f32_v },
+        { 7u, 5u, 0u, 3u, 1u, 5u, 1u, nutrunner_obs_r0_f32_copy, nutrunner_obs_r0_f32_row, nutrunner_obs_r0_f32_col, nutrunner_obs_r0_f32_v },
         nutrunner_obs_r0_G_f32, nutrunner_obs_r0_g_f32, 1u, nutrunner_obs_r0_goff_ch, nutrunner_obs_r0_goff_n, nutrunner_obs_r0_goff_col, nutrunner_obs_r0_goff_f32, nutrunner_obs_r0_Q_f32, nutrunner_obs_r0_q_f32
     },
     { /* stop */
         1u, 2u,
-        { 7u, 4u, 0u, 2u, 1u, nutrunner_obs_r1_f32_copy, nutrunner_obs_r1_f32_row, nutrunner_obs_r1_f32_col, nutrunner_obs_r1_f32_v },
+        { 7u, 4u, 0u, 2u, 1u, 2u, 1u, nutrunner_obs_r1_f32_copy, nutrunner_obs_r1_f32_row, nutrunner_obs_r1_f32_col, nutrunner_obs_r1_f32_v },
         nutrunner_obs_r1_G_f32, 0, 1u, nutrunner_obs_r1_goff_ch, nutrunner_obs_r1_goff_n, nutrunner_obs_r1_goff_col, nutrunner_obs_r1_goff_f32, nutrunner_obs_r1_Q_f32, 0
     },
     { /* at_rest */
         2u, 3u,
-        { 5u, 5u, 0u, 0u, 0u, nutrunner_obs_r2_f32_copy, nutrunner_obs_r2_f32_row, nutrunner_obs_r2_f32_col, nutrunner_obs_r2_f32_v },
+        { 5u, 5u, 0u, 0u, 0u, 5u, 1u, nutrunner_obs_r2_f32_copy, nutrunner_obs_r2_f32_row, nutrunner_obs_r2_f32_col, nutrunner_obs_r2_f32_v },
         nutrunner_obs_r2_G_f32, 0, 0u, 0, 0, 0, 0, nutrunner_obs_r2_Q_f32, 0
     }
 };
