@@ -320,7 +320,7 @@ empc_status_t empc_obs_input_q31(const empc_obs_q31_table_t *t, empc_obs_hdr_t *
  * else is larger */
 #define EMPC_OBS_TAG_BAD(tag, nr) ((uint32_t)((uint32_t)((int32_t)(tag) + 1) > (nr)))
 
-static int hdr_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
+static EMPC_INLINE int hdr_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_hdr_t *h)
 {
     const uint32_t d = t->delay;
     const uint32_t nr = t->n_resets;
