@@ -41,7 +41,7 @@ def figures(d: dict) -> str:
         f"| M4 cycles (estimate), worst | {d['m4_cycles_est_low_of_max']}–**{d['m4_cycles_est_max']}** "
         f"| {d['daqp_m4_cycles_est_low_of_max']}–{d['daqp_m4_cycles_est_max']} |",
         f"| budget fraction at {d['clock_mhz']:g} MHz ({d['budget_cycles']:.0f} cycles) "
-        f"| **{d['budget_fraction']:.3f}** | {d['daqp_budget_fraction']:.3f} (solve only) |",
+        f"| **{d['budget_fraction']:.4f}** | {d['daqp_budget_fraction']:.3f} (solve only) |",
         f"| flash (object files: text + data) | {d['flash_bytes']} B (linked after `--gc-sections`: "
         f"{d['flash_linked_bytes']} B, + {d['flash_library_bytes']} B libc) | {d['daqp_flash_bytes']} B "
         f"(linked: {d['daqp_flash_linked_bytes']} B, + {d['daqp_flash_library_bytes']} B libc/libm) |",
