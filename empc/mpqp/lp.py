@@ -124,7 +124,14 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     return None, "failed"
 
 
-def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None):
+#: ufunc reductions called directly: ``ndarray.max()`` goes through two Python-level
+#: wrappers (``_methods._amax``) that cost more than the reduction of a 50-vector;
+#: ``np.maximum.reduce(a)`` is the same reduction (bitwise the same result)
+_max = np.maximum.reduce
+_min = np.minimum.reduce
+
+
+def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None, sc=None):
     """Polish a DAQP LP answer on its active set and certify optimality.
 
     First DAQP's own multipliers are checked: dual residual ``‖c + Aᵀλ‖∞``
@@ -135,26 +142,29 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None):
     (nonzero-λ) active rows are recomputed by least squares, the point is
     projected onto those rows, and the answer is accepted only if it passes the
     same tests.  ``absA`` is ``|A|`` if the caller keeps it (``bscale`` is accepted for
-    backward compatibility and unused).
+    backward compatibility and unused); ``sc`` is ``1 + ‖c‖∞`` if the caller knows it
+    (a fixed objective).
     """
     lam = np.asarray(lam)
-    sc = 1.0 + np.abs(c).max()
-    # quick certificate with DAQP's own multipliers
+    if sc is None:
+        sc = 1.0 + _max(np.abs(c))
+    # quick certificate with DAQP's own multipliers (the same tests as below, with the
+    # reductions called directly: this path is taken for almost every LP)
     res = A.T @ lam
     res += c
-    if np.abs(res).max() <= 1e-10 * sc:
+    if _max(np.abs(res, out=res)) <= 1e-10 * sc:
         viol = A @ x
         viol -= bu
         # the per-row tolerance 1e-10 (1 + |A_i|·|x|) is at least 1e-10: only rows
         # violated by more than that need the finer test (and |A| at all)
-        feas = viol.max() <= 1e-10
+        feas = _max(viol) <= 1e-10
         if not feas:
             if absA is None:
                 absA = np.abs(A)
             feas = (viol - 1e-10 * (absA @ np.abs(x))).max() <= 1e-10
         if feas:
             cx = c @ x
-            if lam.size and lam.min() >= 0.0:
+            if lam.size and _min(lam) >= 0.0:
                 # every multiplier belongs to an upper bound (zero ones add nothing; the
                 # bound 1e30 of a switched-off row is finite and has λ = 0)
                 dual = lam @ bu
@@ -190,20 +200,21 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None):
     return True, xp
 
 
-def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None):
+def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=None):
     """DAQP LP; an 'optimal' answer is accepted only with a certificate.
 
     DAQP's proximal-point LP iterations can stop slightly short of the optimum
     on thin polytopes, so its multipliers are checked: dual residual
     ``‖c + Aᵀλ‖∞`` and duality gap must be below 1e-9 (relative), else the
-    flag 0 sends the caller to HiGHS.
+    flag 0 sends the caller to HiGHS.  ``sc = 1 + ‖c‖∞`` may be passed by callers
+    with a fixed objective (see :func:`_certify`).
     """
     LPStats.daqp += 1
     if bl is None:
         bl = np.full(bu.shape[0], -_INF)
     x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12, iter_limit=DAQP_LP_ITER_LIMIT)
     if flag == 1 or flag == 2:
-        ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale, absA)
+        ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale, absA, sc)
         if not ok:
             return x, 0
     return x, flag
@@ -379,7 +390,8 @@ class RegionLP:
         return self
 
     def _solve(self):
-        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl)
+        # the objective is -e_r: 1 + ‖c‖∞ = 2
+        x, flag = _daqp_lp(self.c, self.A, self.bu, self.sense, bl=self.bl, sc=2.0)
         if flag == 1 or flag == 2:
             return x[:self.p], float(x[self.p])
         if flag == -1:
@@ -399,6 +411,17 @@ class RegionLP:
     def facet(self, j, dup):
         """Chebyshev centre and radius of the facet ``E_j t = e_j`` (rows ``dup`` share it)."""
         A, bu, bl, sense = self.A, self.bu, self.bl, self.sense
+        if dup.size == 1 and dup[0] == j:
+            # the row alone on its hyperplane (the usual case): nothing to switch off
+            bl[j] = bu[j]
+            sense[j] = 5
+            A[j, self.p] = 0.0
+            try:
+                return self._solve()
+            finally:
+                A[j, self.p] = 1.0
+                sense[j] = 0
+                bl[j] = -_INF
         saved = bu[dup].copy()
         bu[dup] = _INF
         bu[j] = saved[list(dup).index(j)] if j in dup else bu[j]

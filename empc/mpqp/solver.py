@@ -419,11 +419,12 @@ class _Explorer:
         p = self.p
         lo = np.empty(p)
         hi = np.empty(p)
+        plp = _lp.PolytopeLP(E, e)          # the LP data once for the 2p objectives ±e_k
         for k in range(p):
             ek = np.zeros(p)
             ek[k] = 1.0
-            _, hi[k] = _lp.lp_max(ek, E, e)
-            _, v = _lp.lp_max(-ek, E, e)
+            _, hi[k] = plp.max(ek)
+            _, v = plp.max(-ek)
             lo[k] = -v
         if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
             mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
