@@ -149,11 +149,11 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None, sc=None):
     if sc is None:
         sc = 1.0 + _max(np.abs(c))
     # quick certificate with DAQP's own multipliers (the same tests as below, with the
-    # reductions called directly: this path is taken for almost every LP)
-    res = A.T @ lam
+    # reductions and products called directly: this path is taken for almost every LP)
+    res = A.T.dot(lam)
     res += c
     if _max(np.abs(res, out=res)) <= 1e-10 * sc:
-        viol = A @ x
+        viol = A.dot(x)
         viol -= bu
         # the per-row tolerance 1e-10 (1 + |A_i|·|x|) is at least 1e-10: only rows
         # violated by more than that need the finer test (and |A| at all)
@@ -163,11 +163,11 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None, sc=None):
                 absA = np.abs(A)
             feas = (viol - 1e-10 * (absA @ np.abs(x))).max() <= 1e-10
         if feas:
-            cx = c @ x
+            cx = c.dot(x)
             if lam.size and _min(lam) >= 0.0:
                 # every multiplier belongs to an upper bound (zero ones add nothing; the
                 # bound 1e30 of a switched-off row is finite and has λ = 0)
-                dual = lam @ bu
+                dual = lam.dot(bu)
             else:
                 used = lam != 0
                 lu = lam[used]

@@ -67,6 +67,14 @@ class IncompleteSolutionWarning(UserWarning):
 
 _INF = 1e30
 
+#: ufunc reductions called directly (bitwise the results of ``a.max()`` etc.):
+#: ``ndarray.max()`` and ``np.flatnonzero`` add Python-level wrappers that cost more than
+#: the operation itself on the small arrays of one region
+_max = np.maximum.reduce
+_min = np.minimum.reduce
+_any = np.logical_or.reduce
+_sum = np.add.reduce
+
 
 class _TimeUp(Exception):
     """Raised inside the exploration when the time limit has passed (caught by ``solve``)."""
@@ -262,8 +270,8 @@ class _Explorer:
                 lam_full = np.empty(self.mk)
                 lam_full[perm] = lam
                 lam = lam_full
-            lmax = np.abs(lam).max()
-            S = np.flatnonzero(lam > 1e-10 * max(lmax, 1e-6 * self.dscale))
+            lmax = _max(np.abs(lam))
+            S = (lam > 1e-10 * max(lmax, 1e-6 * self.dscale)).nonzero()[0]
             return tuple(S.tolist())
         return self._qp_active_set_ipm(d)
 
@@ -326,7 +334,7 @@ class _Explorer:
             Gaa = Ga[a]
             # LAPACK directly (numpy.linalg's wrappers cost ~10x the factorisation here)
             Lc, info = _dpotrf(Gaa, lower=1, clean=0)
-            if info != 0 or Lc.diagonal().min() ** 2 < 1e-10:
+            if info != 0 or _min(Lc.diagonal()) ** 2 < 1e-10:
                 return None
             Y, info = _dpotrs(Lc, Dbar[a], lower=1)
             if info != 0:
@@ -342,10 +350,10 @@ class _Explorer:
         nh = np.sqrt(np.einsum("ij,ij->i", h, h))
         npr = self.n_param_rows
         const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
-        if const.any():
-            if np.any(g[const] < -1e-9 * self.dscale):
+        if _any(const):
+            if _any(g[const] < -1e-9 * self.dscale):
                 return None
-            lab = np.flatnonzero(~const)
+            lab = (~const).nonzero()[0]
             h, g, nh = h[lab], g[lab], nh[lab]
             nl = lab.size
             labels = np.empty(nl + npr, dtype=np.intp)
@@ -387,9 +395,9 @@ class _Explorer:
         E, e, c = data["E"], data["e"], data["center"]
         p = self.p
         nrow = E.shape[0]
-        slack = e - E @ c
+        slack = e - E.dot(c)
         # cheap filter: rows implied by the box
-        cand = np.abs(E).sum(axis=1) > e + 1e-12
+        cand = _sum(np.abs(E), axis=1) > e + 1e-12
         cand[-2 * p:] = True
         if 2 <= p <= self.qhull_max_p:
             res = self._qhull_facets(data, E, slack, cand)
@@ -398,7 +406,7 @@ class _Explorer:
                 if restrows.size > 2 * p and self.tune["bounding_box"]:
                     rest = np.zeros(nrow, bool)
                     rest[restrows] = True
-                    restrows = np.flatnonzero(self._bounding_box_filter(E, e, rest))
+                    restrows = self._bounding_box_filter(E, e, rest).nonzero()[0]
                 return self._facet_rows(data, hitrows, restrows, hull=True)
         is_hit = np.zeros(nrow, bool)
         rest = cand.copy()
@@ -412,7 +420,7 @@ class _Explorer:
             rest &= ~is_hit
         if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
             rest = self._bounding_box_filter(E, e, rest)
-        return self._facet_rows(data, np.flatnonzero(is_hit), np.flatnonzero(rest))
+        return self._facet_rows(data, is_hit.nonzero()[0], rest.nonzero()[0])
 
     def _bounding_box_filter(self, E, e, rest):
         """``rest`` without the rows implied by the region's bounding box (2p LPs)."""
@@ -493,7 +501,7 @@ class _Explorer:
         are inside it.  Returns (facet rows, undecided rows), or ``None`` if Qhull
         fails; the hull's facets are kept for :meth:`region_vertices`.
         """
-        ci = np.flatnonzero(cand)
+        ci = cand.nonzero()[0]
         radius = data["radius"]
         Q = E[ci] * (radius / slack[ci])[:, None]
         try:
@@ -549,7 +557,7 @@ class _Explorer:
                 if self.region(A2) is not None:
                     neighbours.append(A2)
                     continue
-            elif (labels[dup] < 0).any():
+            elif _any(labels[dup] < 0):
                 continue
             if self.tune["boundary_cache"] and self.on_known_boundary(data["E"][j], data["e"][j]):
                 continue
@@ -597,9 +605,9 @@ class _Explorer:
         k = self._bnd_k
         if not k:
             return False
-        bound = np.abs(self._bnd_N[:k] - nrm).sum(axis=1)
+        bound = _sum(np.abs(self._bnd_N[:k] - nrm), axis=1)
         bound += self._bnd_v[:k]
-        if bound.min() <= off + 1e-9:
+        if _min(bound) <= off + 1e-9:
             self.n_boundary_cached += 1
             return True
         return False
@@ -620,13 +628,13 @@ class _Explorer:
             return None
         E, e = data["E"], data["e"]
         nrm, off = E[j], e[j]
-        onH = np.abs(V @ nrm - off) <= 1e-8
+        onH = np.abs(V.dot(nrm) - off) <= 1e-8
         if np.count_nonzero(onH) < self.p:
             return None
         VF = V[onH]
         # every row must hold at the facet's vertices (the rows of the facet's own
         # hyperplane hold to 1e-8 by the selection above)
-        if np.max(E @ VF.T - e[:, None]) > 1e-7:
+        if _max(E.dot(VF.T) - e[:, None], axis=None) > 1e-7:
             return None                               # inaccurate vertices: do not use
         return VF
 
@@ -649,18 +657,25 @@ class _Explorer:
             cands = cands + beyond
         if not cands:
             return None
+        if beyond and len(cands) > 1:
+            cands = dict.fromkeys(cands)        # a repeated candidate fails again: test once
         VF = None
+        VFT = None
+        cache = self.cache
         for B in cands:
-            d2 = self.cache.get(B)
+            d2 = cache.get(B)
             if not d2:
                 continue
-            if nrm @ d2["center"] - off <= self.tol_in:
+            if nrm.dot(d2["center"]) - off <= self.tol_in:
                 continue
             if VF is None:
                 VF = self.facet_vertices(data, j, dup)
                 if VF is None:
                     return None
-            if np.max(d2["E"] @ VF.T - d2["e"][:, None]) <= 1e-7:
+                VFT = VF.T
+            X = d2["E"].dot(VFT)
+            X -= d2["e"][:, None]
+            if _max(X, axis=None) <= 1e-7:
                 self.n_known_cover += 1
                 return B
         return None
@@ -721,7 +736,7 @@ class _Explorer:
                 t_on = c + (0.3 * r * sc * self.rng.random() / nv) * v if nv > 0 else c.copy()
                 delta = max(0.02 * r * sc, 50 * self.tol_in)
                 t_out = t_on + delta * nrm
-                if (TE @ t_out - Te).max() > 1e-12:
+                if _max(TE.dot(t_out) - Te) > 1e-12:
                     S = None
                 else:
                     S = self.qp_active_set(t_out, warm)
@@ -740,7 +755,7 @@ class _Explorer:
                 if d2 is None:
                     continue
                 E2, e2 = d2["E"], d2["e"]
-                if (E2 @ t_out - e2).max() <= 1e-7 and (E2 @ t_on - e2).max() <= 1e-7:
+                if _max(E2.dot(t_out) - e2) <= 1e-7 and _max(E2.dot(t_on) - e2) <= 1e-7:
                     return S, d2
         if infeasible == tries:
             return "infeasible"
@@ -765,7 +780,7 @@ class _Explorer:
                 self.n_unresolved += 1
                 break
             XE, xe, c, r = stack.pop()
-            PEf = np.vstack([Eo, XE])
+            PEf = np.concatenate([Eo, XE])
             Pef = np.concatenate([eo, xe])
             if c is None:
                 c, r = _lp.chebyshev(PEf, Pef, eq_row=nrm, eq_rhs=off)
@@ -791,13 +806,13 @@ class _Explorer:
             # λ_S ≥ 0 can.
             inS = np.zeros(self.mk + 1, bool)
             inS[list(S)] = True
-            cand = np.flatnonzero((lab2 >= 0) & inS[np.where(lab2 >= 0, lab2, self.mk)])
+            cand = ((lab2 >= 0) & inS[np.where(lab2 >= 0, lab2, self.mk)]).nonzero()[0]
             if not self.tune["dual_rows_only"]:
                 cand = np.flatnonzero(np.abs(E2).sum(axis=1) > e2 + 1e-12)
             cand = cand[np.abs(E2[cand] @ nrm) < 1 - 1e-9]
             if VF is not None and cand.size:
                 # rows that stay inside at every vertex of the facet cannot cut it
-                mx = (VF @ E2[cand].T - e2[cand]).max(axis=0)
+                mx = _max(VF @ E2[cand].T - e2[cand], axis=0)
                 keep = mx > -1e-9
                 cand, mx = cand[keep], mx[keep]
             cutE, cute = [], []
@@ -815,7 +830,7 @@ class _Explorer:
                         plp = _lp.PolytopeLP(PEf, Pef, eq_row=nrm, eq_rhs=off)
                     _, val = plp.max(E2[k])
                 if val - e2[k] > 1e-7:          # same tolerance as the acceptance in neighbour_at
-                    XEn = np.vstack([XE] + cutE + [-E2[k][None, :]])
+                    XEn = np.concatenate([XE] + cutE + [-E2[k][None, :]])
                     xen = np.concatenate([xe] + cute + [np.array([-e2[k]])])
                     stack.append((XEn, xen, None, None))
                     cutE.append(E2[k][None, :])
