@@ -244,7 +244,8 @@ class _Explorer:
         self.n_qp += 1
         if self.mk == 0:
             return ()
-        d = self.Dt @ t + self.d0
+        d = self.Dt.dot(t)
+        d += self.d0
         I, z0, bl = self._qp_I, self._qp_z0, self._qp_bl
         attempts = []
         if warm:
@@ -340,7 +341,7 @@ class _Explorer:
             if info != 0:
                 return None
             # rows N: slack = d_N - G_Na Y  (E row: -slack_t);  rows a: λ = -Y  (E row: Y_t)
-            S = Dbar - Ga @ Y
+            S = Dbar - Ga.dot(Y)
             S[a] = -Y
         else:
             Y = self._Y0
@@ -416,7 +417,7 @@ class _Explorer:
             # (E_j·dir) / slack_j, slack_j >= radius > 0) is a facet.  With the polar hull
             # (p <= 6) every facet is a hull vertex already, so rays only replace it when
             # Qhull fails or for larger p.
-            is_hit[np.argmax((E @ self.ray_dirs) / slack[:, None], axis=0)] = True
+            is_hit[np.argmax(E.dot(self.ray_dirs) / slack[:, None], axis=0)] = True
             rest &= ~is_hit
         if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
             rest = self._bounding_box_filter(E, e, rest)
@@ -516,9 +517,9 @@ class _Explorer:
             return hit, hit[:0]
         und = ~isv
         # Qhull's facet normals are unit vectors: n·q + o is the signed distance
-        dist = Q[und] @ eq[:, :-1].T
+        dist = Q[und].dot(eq[:, :-1].T)
         dist += eq[:, -1]
-        return hit, ci[und][dist.max(axis=1) >= -1e-7]    # signed distances, < 0 inside
+        return hit, ci[und][_max(dist, axis=1) >= -1e-7]    # signed distances, < 0 inside
 
     def region_vertices(self, data):
         """Vertices of a region from its polar hull (``None`` if not known).
@@ -546,6 +547,8 @@ class _Explorer:
             raise RuntimeError(f"active set {AS} is not a full-dimensional region")
         facets = self.facets(data)
         labels = data["labels"]
+        E, e = data["E"], data["e"]
+        p = self.p
         neighbours = []
         for j, (dup, fc, fr) in facets.items():
             self.tick()
@@ -559,13 +562,16 @@ class _Explorer:
                     continue
             elif _any(labels[dup] < 0):
                 continue
-            if self.tune["boundary_cache"] and self.on_known_boundary(data["E"][j], data["e"][j]):
+            if self.tune["boundary_cache"] and self.on_known_boundary(E[j], e[j]):
                 continue
             key = None
             if self.tune["known_neighbours"]:
                 # the rounded hyperplane indexes the regions found beyond it (a key that
                 # misses across a rounding boundary only means the usual geometric step)
-                key = tuple(np.round(np.append(data["E"][j], data["e"][j]), 7).tolist())
+                kr = np.empty(p + 1)
+                kr[:p] = E[j]
+                kr[p] = e[j]
+                key = tuple(np.round(kr, 7, out=kr).tolist())
                 B = self.covering_known_neighbour(data, j, dup, key)
                 if B is not None:
                     neighbours.append(B)
@@ -731,8 +737,8 @@ class _Explorer:
                 self.tick()
                 tries += 1
                 v = self.rng.standard_normal(p)
-                v -= (v @ nrm) * nrm
-                nv = np.sqrt(v @ v)
+                v -= v.dot(nrm) * nrm
+                nv = np.sqrt(v.dot(v))
                 t_on = c + (0.3 * r * sc * self.rng.random() / nv) * v if nv > 0 else c.copy()
                 delta = max(0.02 * r * sc, 50 * self.tol_in)
                 t_out = t_on + delta * nrm
@@ -809,10 +815,10 @@ class _Explorer:
             cand = ((lab2 >= 0) & inS[np.where(lab2 >= 0, lab2, self.mk)]).nonzero()[0]
             if not self.tune["dual_rows_only"]:
                 cand = np.flatnonzero(np.abs(E2).sum(axis=1) > e2 + 1e-12)
-            cand = cand[np.abs(E2[cand] @ nrm) < 1 - 1e-9]
+            cand = cand[np.abs(E2[cand].dot(nrm)) < 1 - 1e-9]
             if VF is not None and cand.size:
                 # rows that stay inside at every vertex of the facet cannot cut it
-                mx = _max(VF @ E2[cand].T - e2[cand], axis=0)
+                mx = _max(VF.dot(E2[cand].T) - e2[cand], axis=0)
                 keep = mx > -1e-9
                 cand, mx = cand[keep], mx[keep]
             cutE, cute = [], []
@@ -849,11 +855,11 @@ class _Explorer:
         a = np.array(data["AS"], dtype=np.intp)
         Y = data["Y"]
         Eth = data["E"][rows] * self._inv_s
-        eth = Eth @ self.cth
+        eth = Eth.dot(self.cth)
         eth += data["e"][rows]
         if a.size:
-            YW = Y @ self._W
-            Z = self.RinvMt[:, a] @ YW
+            YW = Y.dot(self._W)
+            Z = self.RinvMt[:, a].dot(YW)
             Z -= self._HqW
             Lt = YW * (-self.sig[a])[:, None]
         else:
@@ -929,10 +935,11 @@ def _convex_hull(Q):
     skips ConvexHull's Python bookkeeping (a third of the cost on ~20 points);
     falls back to ConvexHull if that private interface is not there.
     """
-    global _QHULL_DIRECT
+    global _QHULL_DIRECT, _qhull
     if _QHULL_DIRECT:
         try:
-            from scipy.spatial import _qhull
+            if _qhull is None:
+                from scipy.spatial import _qhull
             opts = b"Qx" if Q.shape[1] > 4 else b""
             qh = _qhull._Qhull(b"i", np.ascontiguousarray(Q, dtype=np.double), opts, required_options=b"Qt")
         except (ImportError, AttributeError, TypeError):
@@ -950,6 +957,7 @@ def _convex_hull(Q):
 
 
 _QHULL_DIRECT = True
+_qhull = None          # scipy.spatial._qhull, imported on first use
 
 
 def _unique_rows(X, tol):
