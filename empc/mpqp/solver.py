@@ -550,14 +550,18 @@ class _Explorer:
         E, e = data["E"], data["e"]
         p = self.p
         neighbours = []
+        timed = self.deadline is not None or self.stop is not None
+        cache = self.cache
         for j, (dup, fc, fr) in facets.items():
-            self.tick()
+            if timed:
+                self.tick()
             if dup.size == 1:
                 i = int(labels[j])
                 if i < 0:
                     continue      # facet of the parameter set Θ
                 A2 = _toggle(AS, i)
-                if self.region(A2) is not None:
+                hit = cache.get(A2)            # region(A2) without the call when cached
+                if (self.region(A2) is not None) if hit is None else (hit is not False):
                     neighbours.append(A2)
                     continue
             elif _any(labels[dup] < 0):
