@@ -67,6 +67,14 @@ class IncompleteSolutionWarning(UserWarning):
 
 _INF = 1e30
 
+#: ufunc reductions called directly (bitwise the results of ``a.max()`` etc.):
+#: ``ndarray.max()`` and ``np.flatnonzero`` add Python-level wrappers that cost more than
+#: the operation itself on the small arrays of one region
+_max = np.maximum.reduce
+_min = np.minimum.reduce
+_any = np.logical_or.reduce
+_sum = np.add.reduce
+
 
 class _TimeUp(Exception):
     """Raised inside the exploration when the time limit has passed (caught by ``solve``)."""
@@ -236,7 +244,8 @@ class _Explorer:
         self.n_qp += 1
         if self.mk == 0:
             return ()
-        d = self.Dt @ t + self.d0
+        d = self.Dt.dot(t)
+        d += self.d0
         I, z0, bl = self._qp_I, self._qp_z0, self._qp_bl
         attempts = []
         if warm:
@@ -262,8 +271,8 @@ class _Explorer:
                 lam_full = np.empty(self.mk)
                 lam_full[perm] = lam
                 lam = lam_full
-            lmax = np.abs(lam).max()
-            S = np.flatnonzero(lam > 1e-10 * max(lmax, 1e-6 * self.dscale))
+            lmax = _max(np.abs(lam))
+            S = (lam > 1e-10 * max(lmax, 1e-6 * self.dscale)).nonzero()[0]
             return tuple(S.tolist())
         return self._qp_active_set_ipm(d)
 
@@ -326,13 +335,13 @@ class _Explorer:
             Gaa = Ga[a]
             # LAPACK directly (numpy.linalg's wrappers cost ~10x the factorisation here)
             Lc, info = _dpotrf(Gaa, lower=1, clean=0)
-            if info != 0 or Lc.diagonal().min() ** 2 < 1e-10:
+            if info != 0 or _min(Lc.diagonal()) ** 2 < 1e-10:
                 return None
             Y, info = _dpotrs(Lc, Dbar[a], lower=1)
             if info != 0:
                 return None
             # rows N: slack = d_N - G_Na Y  (E row: -slack_t);  rows a: λ = -Y  (E row: Y_t)
-            S = Dbar - Ga @ Y
+            S = Dbar - Ga.dot(Y)
             S[a] = -Y
         else:
             Y = self._Y0
@@ -342,10 +351,10 @@ class _Explorer:
         nh = np.sqrt(np.einsum("ij,ij->i", h, h))
         npr = self.n_param_rows
         const = nh <= 1e-10 * np.maximum(np.abs(g), self.dscale)
-        if const.any():
-            if np.any(g[const] < -1e-9 * self.dscale):
+        if _any(const):
+            if _any(g[const] < -1e-9 * self.dscale):
                 return None
-            lab = np.flatnonzero(~const)
+            lab = (~const).nonzero()[0]
             h, g, nh = h[lab], g[lab], nh[lab]
             nl = lab.size
             labels = np.empty(nl + npr, dtype=np.intp)
@@ -387,9 +396,9 @@ class _Explorer:
         E, e, c = data["E"], data["e"], data["center"]
         p = self.p
         nrow = E.shape[0]
-        slack = e - E @ c
+        slack = e - E.dot(c)
         # cheap filter: rows implied by the box
-        cand = np.abs(E).sum(axis=1) > e + 1e-12
+        cand = _sum(np.abs(E), axis=1) > e + 1e-12
         cand[-2 * p:] = True
         if 2 <= p <= self.qhull_max_p:
             res = self._qhull_facets(data, E, slack, cand)
@@ -398,7 +407,7 @@ class _Explorer:
                 if restrows.size > 2 * p and self.tune["bounding_box"]:
                     rest = np.zeros(nrow, bool)
                     rest[restrows] = True
-                    restrows = np.flatnonzero(self._bounding_box_filter(E, e, rest))
+                    restrows = self._bounding_box_filter(E, e, rest).nonzero()[0]
                 return self._facet_rows(data, hitrows, restrows, hull=True)
         is_hit = np.zeros(nrow, bool)
         rest = cand.copy()
@@ -408,22 +417,23 @@ class _Explorer:
             # (E_j·dir) / slack_j, slack_j >= radius > 0) is a facet.  With the polar hull
             # (p <= 6) every facet is a hull vertex already, so rays only replace it when
             # Qhull fails or for larger p.
-            is_hit[np.argmax((E @ self.ray_dirs) / slack[:, None], axis=0)] = True
+            is_hit[np.argmax(E.dot(self.ray_dirs) / slack[:, None], axis=0)] = True
             rest &= ~is_hit
         if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
             rest = self._bounding_box_filter(E, e, rest)
-        return self._facet_rows(data, np.flatnonzero(is_hit), np.flatnonzero(rest))
+        return self._facet_rows(data, is_hit.nonzero()[0], rest.nonzero()[0])
 
     def _bounding_box_filter(self, E, e, rest):
         """``rest`` without the rows implied by the region's bounding box (2p LPs)."""
         p = self.p
         lo = np.empty(p)
         hi = np.empty(p)
+        plp = _lp.PolytopeLP(E, e)          # the LP data once for the 2p objectives ±e_k
         for k in range(p):
             ek = np.zeros(p)
             ek[k] = 1.0
-            _, hi[k] = _lp.lp_max(ek, E, e)
-            _, v = _lp.lp_max(-ek, E, e)
+            _, hi[k] = plp.max(ek)
+            _, v = plp.max(-ek)
             lo[k] = -v
         if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
             mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
@@ -492,7 +502,7 @@ class _Explorer:
         are inside it.  Returns (facet rows, undecided rows), or ``None`` if Qhull
         fails; the hull's facets are kept for :meth:`region_vertices`.
         """
-        ci = np.flatnonzero(cand)
+        ci = cand.nonzero()[0]
         radius = data["radius"]
         Q = E[ci] * (radius / slack[ci])[:, None]
         try:
@@ -507,9 +517,9 @@ class _Explorer:
             return hit, hit[:0]
         und = ~isv
         # Qhull's facet normals are unit vectors: n·q + o is the signed distance
-        dist = Q[und] @ eq[:, :-1].T
+        dist = Q[und].dot(eq[:, :-1].T)
         dist += eq[:, -1]
-        return hit, ci[und][dist.max(axis=1) >= -1e-7]    # signed distances, < 0 inside
+        return hit, ci[und][_max(dist, axis=1) >= -1e-7]    # signed distances, < 0 inside
 
     def region_vertices(self, data):
         """Vertices of a region from its polar hull (``None`` if not known).
@@ -537,26 +547,35 @@ class _Explorer:
             raise RuntimeError(f"active set {AS} is not a full-dimensional region")
         facets = self.facets(data)
         labels = data["labels"]
+        E, e = data["E"], data["e"]
+        p = self.p
         neighbours = []
+        timed = self.deadline is not None or self.stop is not None
+        cache = self.cache
         for j, (dup, fc, fr) in facets.items():
-            self.tick()
+            if timed:
+                self.tick()
             if dup.size == 1:
                 i = int(labels[j])
                 if i < 0:
                     continue      # facet of the parameter set Θ
                 A2 = _toggle(AS, i)
-                if self.region(A2) is not None:
+                hit = cache.get(A2)            # region(A2) without the call when cached
+                if (self.region(A2) is not None) if hit is None else (hit is not False):
                     neighbours.append(A2)
                     continue
-            elif (labels[dup] < 0).any():
+            elif _any(labels[dup] < 0):
                 continue
-            if self.tune["boundary_cache"] and self.on_known_boundary(data["E"][j], data["e"][j]):
+            if self.tune["boundary_cache"] and self.on_known_boundary(E[j], e[j]):
                 continue
             key = None
             if self.tune["known_neighbours"]:
                 # the rounded hyperplane indexes the regions found beyond it (a key that
                 # misses across a rounding boundary only means the usual geometric step)
-                key = tuple(np.round(np.append(data["E"][j], data["e"][j]), 7).tolist())
+                kr = np.empty(p + 1)
+                kr[:p] = E[j]
+                kr[p] = e[j]
+                key = tuple(np.round(kr, 7, out=kr).tolist())
                 B = self.covering_known_neighbour(data, j, dup, key)
                 if B is not None:
                     neighbours.append(B)
@@ -596,9 +615,9 @@ class _Explorer:
         k = self._bnd_k
         if not k:
             return False
-        bound = np.abs(self._bnd_N[:k] - nrm).sum(axis=1)
+        bound = _sum(np.abs(self._bnd_N[:k] - nrm), axis=1)
         bound += self._bnd_v[:k]
-        if bound.min() <= off + 1e-9:
+        if _min(bound) <= off + 1e-9:
             self.n_boundary_cached += 1
             return True
         return False
@@ -619,13 +638,13 @@ class _Explorer:
             return None
         E, e = data["E"], data["e"]
         nrm, off = E[j], e[j]
-        onH = np.abs(V @ nrm - off) <= 1e-8
+        onH = np.abs(V.dot(nrm) - off) <= 1e-8
         if np.count_nonzero(onH) < self.p:
             return None
         VF = V[onH]
         # every row must hold at the facet's vertices (the rows of the facet's own
         # hyperplane hold to 1e-8 by the selection above)
-        if np.max(E @ VF.T - e[:, None]) > 1e-7:
+        if _max(E.dot(VF.T) - e[:, None], axis=None) > 1e-7:
             return None                               # inaccurate vertices: do not use
         return VF
 
@@ -648,18 +667,25 @@ class _Explorer:
             cands = cands + beyond
         if not cands:
             return None
+        if beyond and len(cands) > 1:
+            cands = dict.fromkeys(cands)        # a repeated candidate fails again: test once
         VF = None
+        VFT = None
+        cache = self.cache
         for B in cands:
-            d2 = self.cache.get(B)
+            d2 = cache.get(B)
             if not d2:
                 continue
-            if nrm @ d2["center"] - off <= self.tol_in:
+            if nrm.dot(d2["center"]) - off <= self.tol_in:
                 continue
             if VF is None:
                 VF = self.facet_vertices(data, j, dup)
                 if VF is None:
                     return None
-            if np.max(d2["E"] @ VF.T - d2["e"][:, None]) <= 1e-7:
+                VFT = VF.T
+            X = d2["E"].dot(VFT)
+            X -= d2["e"][:, None]
+            if _max(X, axis=None) <= 1e-7:
                 self.n_known_cover += 1
                 return B
         return None
@@ -715,12 +741,12 @@ class _Explorer:
                 self.tick()
                 tries += 1
                 v = self.rng.standard_normal(p)
-                v -= (v @ nrm) * nrm
-                nv = np.sqrt(v @ v)
+                v -= v.dot(nrm) * nrm
+                nv = np.sqrt(v.dot(v))
                 t_on = c + (0.3 * r * sc * self.rng.random() / nv) * v if nv > 0 else c.copy()
                 delta = max(0.02 * r * sc, 50 * self.tol_in)
                 t_out = t_on + delta * nrm
-                if (TE @ t_out - Te).max() > 1e-12:
+                if _max(TE.dot(t_out) - Te) > 1e-12:
                     S = None
                 else:
                     S = self.qp_active_set(t_out, warm)
@@ -739,7 +765,7 @@ class _Explorer:
                 if d2 is None:
                     continue
                 E2, e2 = d2["E"], d2["e"]
-                if (E2 @ t_out - e2).max() <= 1e-7 and (E2 @ t_on - e2).max() <= 1e-7:
+                if _max(E2.dot(t_out) - e2) <= 1e-7 and _max(E2.dot(t_on) - e2) <= 1e-7:
                     return S, d2
         if infeasible == tries:
             return "infeasible"
@@ -764,7 +790,7 @@ class _Explorer:
                 self.n_unresolved += 1
                 break
             XE, xe, c, r = stack.pop()
-            PEf = np.vstack([Eo, XE])
+            PEf = np.concatenate([Eo, XE])
             Pef = np.concatenate([eo, xe])
             if c is None:
                 c, r = _lp.chebyshev(PEf, Pef, eq_row=nrm, eq_rhs=off)
@@ -790,13 +816,13 @@ class _Explorer:
             # λ_S ≥ 0 can.
             inS = np.zeros(self.mk + 1, bool)
             inS[list(S)] = True
-            cand = np.flatnonzero((lab2 >= 0) & inS[np.where(lab2 >= 0, lab2, self.mk)])
+            cand = ((lab2 >= 0) & inS[np.where(lab2 >= 0, lab2, self.mk)]).nonzero()[0]
             if not self.tune["dual_rows_only"]:
                 cand = np.flatnonzero(np.abs(E2).sum(axis=1) > e2 + 1e-12)
-            cand = cand[np.abs(E2[cand] @ nrm) < 1 - 1e-9]
+            cand = cand[np.abs(E2[cand].dot(nrm)) < 1 - 1e-9]
             if VF is not None and cand.size:
                 # rows that stay inside at every vertex of the facet cannot cut it
-                mx = (VF @ E2[cand].T - e2[cand]).max(axis=0)
+                mx = _max(VF.dot(E2[cand].T) - e2[cand], axis=0)
                 keep = mx > -1e-9
                 cand, mx = cand[keep], mx[keep]
             cutE, cute = [], []
@@ -814,7 +840,7 @@ class _Explorer:
                         plp = _lp.PolytopeLP(PEf, Pef, eq_row=nrm, eq_rhs=off)
                     _, val = plp.max(E2[k])
                 if val - e2[k] > 1e-7:          # same tolerance as the acceptance in neighbour_at
-                    XEn = np.vstack([XE] + cutE + [-E2[k][None, :]])
+                    XEn = np.concatenate([XE] + cutE + [-E2[k][None, :]])
                     xen = np.concatenate([xe] + cute + [np.array([-e2[k]])])
                     stack.append((XEn, xen, None, None))
                     cutE.append(E2[k][None, :])
@@ -833,11 +859,11 @@ class _Explorer:
         a = np.array(data["AS"], dtype=np.intp)
         Y = data["Y"]
         Eth = data["E"][rows] * self._inv_s
-        eth = Eth @ self.cth
+        eth = Eth.dot(self.cth)
         eth += data["e"][rows]
         if a.size:
-            YW = Y @ self._W
-            Z = self.RinvMt[:, a] @ YW
+            YW = Y.dot(self._W)
+            Z = self.RinvMt[:, a].dot(YW)
             Z -= self._HqW
             Lt = YW * (-self.sig[a])[:, None]
         else:
@@ -913,10 +939,11 @@ def _convex_hull(Q):
     skips ConvexHull's Python bookkeeping (a third of the cost on ~20 points);
     falls back to ConvexHull if that private interface is not there.
     """
-    global _QHULL_DIRECT
+    global _QHULL_DIRECT, _qhull
     if _QHULL_DIRECT:
         try:
-            from scipy.spatial import _qhull
+            if _qhull is None:
+                from scipy.spatial import _qhull
             opts = b"Qx" if Q.shape[1] > 4 else b""
             qh = _qhull._Qhull(b"i", np.ascontiguousarray(Q, dtype=np.double), opts, required_options=b"Qt")
         except (ImportError, AttributeError, TypeError):
@@ -934,6 +961,7 @@ def _convex_hull(Q):
 
 
 _QHULL_DIRECT = True
+_qhull = None          # scipy.spatial._qhull, imported on first use
 
 
 def _unique_rows(X, tol):
