@@ -411,20 +411,12 @@ class RegionLP:
     def facet(self, j, dup):
         """Chebyshev centre and radius of the facet ``E_j t = e_j`` (rows ``dup`` share it)."""
         A, bu, bl, sense = self.A, self.bu, self.bl, self.sense
-        if dup.size == 1 and dup[0] == j:
-            # the row alone on its hyperplane (the usual case): nothing to switch off
-            bl[j] = bu[j]
-            sense[j] = 5
-            A[j, self.p] = 0.0
-            try:
-                return self._solve()
-            finally:
-                A[j, self.p] = 1.0
-                sense[j] = 0
-                bl[j] = -_INF
-        saved = bu[dup].copy()
-        bu[dup] = _INF
-        bu[j] = saved[list(dup).index(j)] if j in dup else bu[j]
+        # a row alone on its hyperplane (the usual case) has no other rows to switch off
+        alone = dup.size == 1 and dup[0] == j
+        if not alone:
+            saved = bu[dup].copy()
+            bu[dup] = _INF
+            bu[j] = saved[list(dup).index(j)] if j in dup else bu[j]
         bl[j] = bu[j]
         sense[j] = 5
         A[j, self.p] = 0.0
@@ -434,4 +426,5 @@ class RegionLP:
             A[j, self.p] = 1.0
             sense[j] = 0
             bl[j] = -_INF
-            bu[dup] = saved
+            if not alone:
+                bu[dup] = saved
