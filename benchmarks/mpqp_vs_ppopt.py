@@ -120,20 +120,31 @@ def run_ppopt(prob, algo, timeout):
 
 
 # ------------------------------------------------------------------------- empc
-def run_empc(prob, time_limit=None, n_verify=10_000, workers=1):
+def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
+    """Solve ``repeats`` times (once under a time limit) and report the median CPU seconds.
+
+    A run of a fraction of a second is at the mercy of the shared machine (the same solve
+    measured 0.19 s and 0.41 s in two runs), so empc's figure is the median of a few
+    repeats; PPOPT's runs are long enough (tens of seconds) to be measured once.
+    """
+    if time_limit is not None:
+        repeats = 1
+    cpu, walls = [], []
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        t0 = time.perf_counter()
-        c0 = time.process_time()
-        sol = solve(prob, time_limit=time_limit, workers=workers)
-        wall = time.perf_counter() - t0
-        dt = time.process_time() - c0
+        for _ in range(max(1, int(repeats))):
+            t0 = time.perf_counter()
+            c0 = time.process_time()
+            sol = solve(prob, time_limit=time_limit, workers=workers)
+            walls.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
     t1 = time.perf_counter()
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
-    return dict(regions=len(sol.regions), seconds=dt, wall=wall, status=sol.status, stats=sol.stats, report=rep,
+    return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), runs=cpu, wall=float(np.median(walls)),
+                status=sol.status, stats=sol.stats, report=rep,
                 laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
-                verify_seconds=time.perf_counter() - t1, warnings=[str(x.message) for x in w])
+                verify_seconds=time.perf_counter() - t1, warnings=sorted({str(x.message) for x in w}))
 
 
 def machine():
@@ -167,13 +178,14 @@ def main():
     ap.add_argument("--stretch", action="store_true", help="add the thesis-size nutrunner (empc only, 30 min)")
     ap.add_argument("--stretch-only", action="store_true", help="run only the stretch case")
     ap.add_argument("--timeout", type=float, default=240.0, help="PPOPT timeout per problem and algorithm [s]")
-    ap.add_argument("--algos", default="geometric,combinatorial_graph",
+    ap.add_argument("--algos", default="combinatorial_graph,geometric",
                     help="PPOPT algorithms to run (fastest completed one is compared), comma-separated")
     ap.add_argument("--no-ppopt", action="store_true", help="run empc only")
     ap.add_argument("--all-algos", action="store_true",
                     help="run every PPOPT algorithm even after the first one timed out")
     ap.add_argument("--only", default="", help="substring filter on problem names")
     ap.add_argument("--n-verify", type=int, default=10_000)
+    ap.add_argument("--repeats", type=int, default=3, help="empc solves per problem (median CPU time reported)")
     ap.add_argument("--stretch-time", type=float, default=1800.0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mpqp.md"))
     ap.add_argument("--ablation", action="store_true",
@@ -204,7 +216,7 @@ def main():
         print(f"== {label}: p={prob.p} n={prob.n} m={prob.m}", flush=True)
         try:
             e = run_empc(prob, time_limit=args.stretch_time if stretch else None,
-                         n_verify=2000 if stretch else args.n_verify)
+                         n_verify=2000 if stretch else args.n_verify, repeats=args.repeats)
         except Exception:
             traceback.print_exc()
             e = None
@@ -236,7 +248,7 @@ def main():
 ABL_BEGIN = "<!-- ablation-begin -->"
 ABL_END = "<!-- ablation-end -->"
 TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
-               "boundary_cache", "known_neighbours", "blas_single_thread")
+               "boundary_cache", "known_neighbours", "exchange", "blas_single_thread")
 
 
 def run_ablation(args):
@@ -338,7 +350,9 @@ def write_report(rows, args, algos):
              "best so far, marked 'slower'; the fastest completed run is compared and its region count "
              "is the one shown). "
              "PPOPT time includes building its `MPQP_Program` (which removes redundant constraints). "
-             "empc time is `empc.mpqp.solve` (single process). "
+             f"empc time is `empc.mpqp.solve` (single process), the median of {args.repeats} solves "
+             "(a solve of a fraction of a second varies by 2× on this shared machine; PPOPT's runs of "
+             "tens of seconds are timed once). "
              "**Seconds are CPU seconds of the solving process** (`time.process_time`, all its threads), "
              "because the 2-core machine was shared with other jobs during the run; PPOPT's timeout is "
              "wall-clock. "

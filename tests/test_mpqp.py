@@ -486,7 +486,7 @@ def test_tuning_switches_do_not_change_the_partition():
     ref = {r.active for r in solve(prob).regions}
     off = dict(ray_shooting=False, polar_hull=False, bounding_box=False, facet_vertices=False,
                dual_rows_only=False, boundary_lp=False, boundary_cache=False, known_neighbours=False,
-               blas_single_thread=False)
+               exchange=False, blas_single_thread=False)
     sol = solve(prob, tuning=off)
     assert {r.active for r in sol.regions} == ref
     assert sol.stats["lps_daqp"] > solve(prob).stats["lps_daqp"]
@@ -495,16 +495,40 @@ def test_tuning_switches_do_not_change_the_partition():
 
 
 def test_degenerate_facet_shortcuts_do_not_change_the_partition():
-    # chain of masses: most facets are degenerate (LICQ broken across them); a facet on a
-    # known supporting hyperplane of the feasible set, or covered by a region that found
-    # this one, is settled without QPs and LPs
+    # chain of masses: most facets are degenerate (LICQ broken across them).  A facet on a
+    # known supporting hyperplane of the feasible set, one whose exchange 𝒜 ∪ {i} ∖ {k}
+    # covers it, or one covered by a region that found this one is settled without the
+    # geometric step (its facet ball, QPs and piece LPs)
     prob = chain_of_masses(2, 1, N=3)
     on = solve(prob)
-    for key in ("boundary_cache", "known_neighbours"):
-        off = solve(prob, tuning={key: False})
-        assert {r.active for r in off.regions} == {r.active for r in on.regions}, key
-        assert off.stats["qp_solves"] > on.stats["qp_solves"], key
+    ref = {r.active for r in on.regions}
+    assert on.stats["exchange_facets"] > 0
+    no_cache = solve(prob, tuning={"boundary_cache": False})
+    assert {r.active for r in no_cache.regions} == ref
+    assert no_cache.stats["lps_daqp"] > on.stats["lps_daqp"]
+    no_exchange = solve(prob, tuning={"exchange": False})
+    assert {r.active for r in no_exchange.regions} == ref
+    assert no_exchange.stats["exchange_facets"] == 0
+    assert no_exchange.stats["qp_solves"] > 2 * on.stats["qp_solves"]
+    assert no_exchange.stats["degenerate_facets"] > 3 * on.stats["degenerate_facets"]
+    # known neighbours cover what the exchange would, so measure them without it
+    neither = solve(prob, tuning={"exchange": False, "known_neighbours": False})
+    assert {r.active for r in neither.regions} == ref
+    assert neither.stats["qp_solves"] > no_exchange.stats["qp_solves"]
     assert verify(prob, on, n_samples=2000).max_rel_error <= 1e-6
+
+
+def test_exchange_settles_most_degenerate_facets_of_the_chain():
+    # N = 5: 1844 facets where 𝒜 ⊕ i breaks LICQ and no boundary hyperplane is known;
+    # the exchange step settles all but the facets split between several neighbours
+    prob = chain_of_masses(2, 1, N=5)
+    sol = solve(prob)
+    st = sol.stats
+    assert len(sol.regions) == 857
+    assert st["exchange_facets"] >= 1500
+    assert st["degenerate_facets"] <= 300
+    assert st["unresolved_facets"] == 0
+    check(prob, sol, n=5000)
 
 
 def test_single_threaded_blas_is_restored():

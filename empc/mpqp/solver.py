@@ -84,7 +84,7 @@ class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
     TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
-              "boundary_cache", "known_neighbours", "blas_single_thread")
+              "boundary_cache", "known_neighbours", "exchange", "blas_single_thread")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
                  seed: int = 0, tuning: dict | None = None):
@@ -220,6 +220,7 @@ class _Explorer:
         #: rounded hyperplane (n, o) -> active sets found beyond a degenerate facet n·t = o
         self.hidx = {}
         self.n_known_cover = 0
+        self.n_exchange = 0
         #: ``time.perf_counter()`` value after which long inner work stops (``None``: no limit)
         self.deadline = None
         self.stop = None
@@ -346,6 +347,7 @@ class _Explorer:
         else:
             Y = self._Y0
             S = Dbar
+            Lc = None
         h = S[:, :p]                     # E rows are -h / |h|, e = g / |h|
         g = S[:, p]
         nh = np.sqrt(np.einsum("ij,ij->i", h, h))
@@ -382,7 +384,7 @@ class _Explorer:
         center, r = rlp.center()
         if r < self.min_radius:
             return None
-        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r, rlp=rlp)
+        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r, rlp=rlp, L=Lc)
 
     def is_full(self, AS):
         return self.region(AS) is not None
@@ -576,6 +578,19 @@ class _Explorer:
                 kr[:p] = E[j]
                 kr[p] = e[j]
                 key = tuple(np.round(kr, 7, out=kr).tolist())
+            if dup.size == 1 and self.tune["exchange"]:
+                B = self.exchange_neighbour(data, j, i, dup)
+                if B is not None:
+                    if B != "boundary":
+                        neighbours.append(B)
+                        if key is not None:
+                            lst = self.hidx.get(key)
+                            if lst is None:
+                                self.hidx[key] = [B]
+                            elif B not in lst:
+                                lst.append(B)
+                    continue
+            if key is not None:
                 B = self.covering_known_neighbour(data, j, dup, key)
                 if B is not None:
                     neighbours.append(B)
@@ -647,6 +662,64 @@ class _Explorer:
         if _max(E.dot(VF.T) - e[:, None], axis=None) > 1e-7:
             return None                               # inaccurate vertices: do not use
         return VF
+
+    def exchange_neighbour(self, data, j, i, dup):
+        """Neighbour across the facet of constraint ``i ∉ 𝒜`` when ``𝒜 ∪ {i}`` breaks LICQ.
+
+        If the unit row ``M_i`` is a combination ``M_i = M_𝒜ᵀ α`` (``α = G_𝒜𝒜⁻¹ G_𝒜i``,
+        residual ``G_ii − G_i𝒜 α ≈ 0``), then on the facet, where ``u*`` satisfies every
+        row of 𝒜 ∪ {i} with equality, the multipliers ``(λ_𝒜 − sα, s)`` represent the
+        same ``u*`` for every ``s``.  Entering ``i`` while keeping them nonnegative drops
+        a row ``k`` with ``α_k > 0`` (the ratio test ``min λ_k/α_k``, which may pick
+        different ``k`` along the facet), so the candidates are ``𝒜 ∪ {i} ∖ {k}``,
+        ``α_k > 0``.  A candidate is accepted by the exact test of
+        :meth:`covering_known_neighbour` (its region contains every facet vertex and lies
+        beyond the facet); the facet is then covered by it alone.
+
+        If no ``α_k`` is positive, ``μ = (−α, 1) ≥ 0`` gives ``μᵀM_{𝒜∪i} = 0`` and
+        ``μᵀd = slack_i(t) < 0`` beyond the facet: the QP is infeasible there (Farkas), so
+        the facet lies on the boundary of the feasible parameter set; the boundary LP
+        confirms it (and caches the hyperplane).
+
+        Returns the neighbour, ``"boundary"``, or ``None`` (undecided: the usual steps follow).
+        """
+        Lc = data["L"]
+        AS = data["AS"]
+        if Lc is None or i < 0 or i in AS:
+            return None
+        a = np.array(AS, dtype=np.intp)
+        g = self.G[a, i]
+        alpha, info = _dpotrs(Lc, g, lower=1)
+        if info != 0 or 1.0 - g.dot(alpha) > 1e-10:     # G_ii = 1 (unit rows): 𝒜 ∪ {i} is independent
+            return None
+        amax = _max(np.abs(alpha))
+        pos = (alpha > 1e-9 * max(amax, 1.0)).nonzero()[0]
+        nrm, off = data["E"][j], data["e"][j]
+        if pos.size == 0:
+            return "boundary" if (self.tune["boundary_lp"] and self.on_feasible_boundary(nrm, off)) else None
+        VF = self.facet_vertices(data, j, dup)
+        if VF is None:
+            return None
+        # the ratio test at every facet vertex; the set of t where one k wins is convex
+        # (λ_𝒜(t) = −Y [t; 1] is affine), so if every vertex picks the same k the whole
+        # facet does
+        Yp = data["Y"][pos]
+        lam = VF.dot(Yp[:, :self.p].T)
+        lam += Yp[:, self.p]
+        lam /= alpha[pos]
+        win = (-lam).argmin(axis=1)
+        if _min(win) != _max(win):
+            return None                     # the facet is split between several neighbours
+        B = _toggle(_toggle(AS, int(a[pos[win[0]]])), i)
+        d2 = self.region(B)
+        if d2 is None or nrm.dot(d2["center"]) - off <= self.tol_in:
+            return None
+        X = d2["E"].dot(VF.T)
+        X -= d2["e"][:, None]
+        if _max(X, axis=None) <= 1e-7:
+            self.n_exchange += 1
+            return B
+        return None
 
     def covering_known_neighbour(self, data, j, dup, key):
         """A region already expanded next to this one that covers facet ``j`` entirely.
@@ -995,7 +1068,7 @@ def _worker_init(prob, regularize, min_radius, seed, tuning, deadline, stop):
 def _worker_expand(batch):
     """Expand a batch; on the deadline return what was done and the unexpanded rest."""
     ex = _WORKER
-    l0, h0, f0, u0 = _lp.LPStats.daqp, _lp.LPStats.highs, ex.n_fallback, ex.n_unresolved
+    l0, h0, f0, u0, x0 = _lp.LPStats.daqp, _lp.LPStats.highs, ex.n_fallback, ex.n_unresolved, ex.n_exchange
     out = []
     rest = []
     for i, AS in enumerate(batch):
@@ -1005,7 +1078,7 @@ def _worker_expand(batch):
             rest = list(batch[i:])
             break
     return out, rest, (_lp.LPStats.daqp - l0, _lp.LPStats.highs - h0, ex.n_fallback - f0,
-                       ex.n_unresolved - u0)
+                       ex.n_unresolved - u0, ex.n_exchange - x0)
 
 
 def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | None = None,
@@ -1040,7 +1113,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         Switch individual accelerations off (for benchmarking them), e.g.
         ``{"polar_hull": False}``; keys ``ray_shooting``, ``polar_hull``,
         ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``,
-        ``boundary_cache``, ``known_neighbours``, ``blas_single_thread`` (all on by
+        ``boundary_cache``, ``known_neighbours``, ``exchange``, ``blas_single_thread`` (all on by
         default; the last runs the call with single-threaded BLAS, see
         ``docs/mpqp.md`` §4).
         The result does not depend on them.
@@ -1094,7 +1167,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(desc=f"mpQP {prob.name or ''}".strip(), unit=" regions")
-    extra = [0, 0, 0, 0]
+    extra = [0, 0, 0, 0, 0]
 
     def budget_hit():
         if max_regions is not None and len(records) >= max_regions:
@@ -1128,7 +1201,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
                 status = "time_limit"
                 break
             absorb(rec, nbs)
-        extra = [0, 0, ex.n_fallback, ex.n_unresolved]
+        extra = [0, 0, ex.n_fallback, ex.n_unresolved, ex.n_exchange]
     elif queue:
         import concurrent.futures as cf
         import multiprocessing as mp
@@ -1153,7 +1226,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
                 done, pending = cf.wait(pending, timeout=wait, return_when=cf.FIRST_COMPLETED)
                 for fu in done:
                     out, rest, cnt = fu.result()
-                    for i in range(4):
+                    for i in range(5):
                         extra[i] += cnt[i]
                     for rec, nbs in out:
                         absorb(rec, nbs)
@@ -1175,7 +1248,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
     elapsed = time.perf_counter() - t_start
     stats = dict(seconds=elapsed, regions=len(regions), queued=len(queue),
                  lps_daqp=_lp.LPStats.daqp - lp0[0] + extra[0], lps_highs=_lp.LPStats.highs - lp0[1] + extra[1],
-                 qp_solves=ex.n_qp, qp_ipm_fallbacks=getattr(ex, "n_ipm", 0), degenerate_facets=extra[2], unresolved_facets=extra[3],
+                 qp_solves=ex.n_qp, qp_ipm_fallbacks=getattr(ex, "n_ipm", 0), degenerate_facets=extra[2], unresolved_facets=extra[3], exchange_facets=extra[4],
                  zero_rows=ex.n_zero_rows, duplicate_rows=ex.n_duplicate_rows, workers=int(workers))
     if status != "complete":
         limit = (f"time limit {time_limit:g} s, stopped after {elapsed:.1f} s" if status == "time_limit"
