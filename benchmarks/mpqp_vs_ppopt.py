@@ -264,8 +264,10 @@ def run_ablation(args):
              f"Run {_dt.datetime.now().strftime('%Y-%m-%d %H:%M')} by `{cmd.strip()}`: every acceleration of "
              "`empc.mpqp.solve` switched off in turn with `solve(prob, tuning={...: False})`, "
              "same problems, same process, CPU seconds; 'LPs' = DAQP + HiGHS LPs. "
-             "'all off' is the plain algorithm: one LP per undecided row and per dual row. "
-             "QPs are not counted: `boundary_lp` spends one LP on a facet of the feasible set where "
+             "'QPs' = QPs solved at points beyond degenerate facets (and at the start). "
+             "'all off' is the plain algorithm: one LP per undecided row and per dual row, the "
+             "geometric step at every degenerate facet. "
+             "`boundary_lp` spends one LP on a facet of the feasible set where "
              "the plain rule spends up to 10 infeasible QPs.", "",
              "| configuration | " + " | ".join(p[0] for p in probs) + " |",
              "|---|" + "---|" * len(probs)]
@@ -279,7 +281,8 @@ def run_ablation(args):
                 sol = solve(prob, tuning=tune)
                 cpu = time.process_time() - c0
             st = sol.stats
-            cells.append(f"{cpu:.2f} s, {st['lps_daqp'] + st['lps_highs']} LPs, {len(sol.regions)} regions")
+            cells.append(f"{cpu:.2f} s, {st['lps_daqp'] + st['lps_highs']} LPs, {st['qp_solves']} QPs, "
+                         f"{len(sol.regions)} regions")
             print(name, lab, cells[-1], flush=True)
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines.append(ABL_END)
