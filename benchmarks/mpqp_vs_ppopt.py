@@ -178,11 +178,11 @@ def main():
     ap.add_argument("--stretch", action="store_true", help="add the thesis-size nutrunner (empc only, 30 min)")
     ap.add_argument("--stretch-only", action="store_true", help="run only the stretch case")
     ap.add_argument("--timeout", type=float, default=240.0, help="PPOPT timeout per problem and algorithm [s]")
-    ap.add_argument("--algos", default="combinatorial_graph,geometric",
+    ap.add_argument("--algos", default="geometric,combinatorial_graph",
                     help="PPOPT algorithms to run (fastest completed one is compared), comma-separated")
     ap.add_argument("--no-ppopt", action="store_true", help="run empc only")
     ap.add_argument("--all-algos", action="store_true",
-                    help="run every PPOPT algorithm even after the first one timed out")
+                    help="give every PPOPT algorithm the full timeout, even after a faster one finished")
     ap.add_argument("--only", default="", help="substring filter on problem names")
     ap.add_argument("--n-verify", type=int, default=10_000)
     ap.add_argument("--repeats", type=int, default=3, help="empc solves per problem (median CPU time reported)")
@@ -228,11 +228,9 @@ def main():
         if not args.no_ppopt and not stretch:
             for a in algos:
                 done_ok = [v for v in pp.values() if v["status"] == "ok"]
-                if pp and not done_ok and not args.all_algos:
-                    pp[a] = dict(status="skipped", regions=None, seconds=None)
-                    continue
-                # later algorithms only need to show whether they are faster than the best so far:
-                # they are stopped at 1.5× its wall time (at least 10 s) and marked "slower"
+                # every algorithm gets the full timeout unless an earlier one has finished: then it
+                # only needs to show whether it is faster, so it is stopped at 1.5× the best wall
+                # time (at least 10 s) and marked "slower"
                 cap = args.timeout
                 if done_ok and not args.all_algos:
                     cap = min(args.timeout, max(10.0, 1.5 * min(v["wall"] for v in done_ok)))
@@ -348,9 +346,9 @@ def write_report(rows, args, algos):
              f"Machine: {machine()}.", "",
              "empc and PPOPT run sequentially in the same invocation on the same problems. "
              f"PPOPT runs in a killable subprocess per algorithm with a {args.timeout:.0f} s timeout "
-             f"(algorithms tried in this order: {', '.join(algos)}; when the first one timed out the others "
-             "were skipped, and a later one was stopped once it ran 1.5× longer (wall, ≥ 10 s) than the "
-             "best so far, marked 'slower'; the fastest completed run is compared and its region count "
+             f"(algorithms tried in this order: {', '.join(algos)}; each gets the full timeout unless an "
+             "earlier one has finished, and then it is stopped once it runs 1.5× longer (wall, ≥ 10 s) than "
+             "the best so far, marked 'slower'; the fastest completed run is compared and its region count "
              "is the one shown). "
              "PPOPT time includes building its `MPQP_Program` (which removes redundant constraints). "
              f"empc time is `empc.mpqp.solve` (single process), the median of {args.repeats} solves "
