@@ -672,9 +672,12 @@ class _Explorer:
         same ``u*`` for every ``s``.  Entering ``i`` while keeping them nonnegative drops
         a row ``k`` with ``α_k > 0`` (the ratio test ``min λ_k/α_k``, which may pick
         different ``k`` along the facet), so the candidates are ``𝒜 ∪ {i} ∖ {k}``,
-        ``α_k > 0``.  A candidate is accepted by the exact test of
-        :meth:`covering_known_neighbour` (its region contains every facet vertex and lies
-        beyond the facet); the facet is then covered by it alone.
+        ``α_k > 0``.  The ratio test is evaluated at every vertex of the facet (polar hull,
+        ``p ≤ 6``); the set where one ``k`` wins is convex, so if every vertex picks the same
+        ``k`` the whole facet does, and that one candidate is accepted by the exact test of
+        :meth:`covering_known_neighbour` (its region contains every facet vertex and its
+        centre lies beyond the facet): the facet is then covered by it alone.  Vertices that
+        disagree mean a facet split between several neighbours (left to the geometric step).
 
         If no ``α_k`` is positive, ``μ = (−α, 1) ≥ 0`` gives ``μᵀM_{𝒜∪i} = 0`` and
         ``μᵀd = slack_i(t) < 0`` beyond the facet: the QP is infeasible there (Farkas), so
