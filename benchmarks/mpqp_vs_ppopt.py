@@ -141,7 +141,7 @@ def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
     t1 = time.perf_counter()
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
-    return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), runs=cpu, wall=float(np.median(walls)),
+    return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), wall=float(np.median(walls)),
                 status=sol.status, stats=sol.stats, report=rep,
                 laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
                 verify_seconds=time.perf_counter() - t1, warnings=sorted({str(x.message) for x in w}))

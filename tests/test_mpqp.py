@@ -133,6 +133,13 @@ def test_chain_of_masses_small():
     prob = chain_of_masses(2, 1, N=5)
     sol = solve(prob)
     check(prob, sol, n=10_000)
+    # 1844 facets where 𝒜 ⊕ i breaks LICQ and no boundary hyperplane is known: the exchange
+    # step settles all but the facets split between several neighbours
+    st = sol.stats
+    assert len(sol.regions) == 857
+    assert st["exchange_facets"] >= 1500
+    assert st["degenerate_facets"] <= 300
+    assert st["unresolved_facets"] == 0
 
 
 # ------------------------------------------------------------------ degeneracy
@@ -516,19 +523,6 @@ def test_degenerate_facet_shortcuts_do_not_change_the_partition():
     assert {r.active for r in neither.regions} == ref
     assert neither.stats["qp_solves"] > no_exchange.stats["qp_solves"]
     assert verify(prob, on, n_samples=2000).max_rel_error <= 1e-6
-
-
-def test_exchange_settles_most_degenerate_facets_of_the_chain():
-    # N = 5: 1844 facets where 𝒜 ⊕ i breaks LICQ and no boundary hyperplane is known;
-    # the exchange step settles all but the facets split between several neighbours
-    prob = chain_of_masses(2, 1, N=5)
-    sol = solve(prob)
-    st = sol.stats
-    assert len(sol.regions) == 857
-    assert st["exchange_facets"] >= 1500
-    assert st["degenerate_facets"] <= 300
-    assert st["unresolved_facets"] == 0
-    check(prob, sol, n=5000)
 
 
 def test_single_threaded_blas_is_restored():

@@ -583,12 +583,7 @@ class _Explorer:
                 if B is not None:
                     if B != "boundary":
                         neighbours.append(B)
-                        if key is not None:
-                            lst = self.hidx.get(key)
-                            if lst is None:
-                                self.hidx[key] = [B]
-                            elif B not in lst:
-                                lst.append(B)
+                        self._note_beyond(key, [B])
                     continue
             if key is not None:
                 B = self.covering_known_neighbour(data, j, dup, key)
@@ -602,12 +597,7 @@ class _Explorer:
             self.n_fallback += 1
             found = self.cover_facet(data, j, dup, fc, fr)
             neighbours.extend(found)
-            if key is not None and found:
-                lst = self.hidx.get(key)
-                if lst is None:
-                    self.hidx[key] = list(found)
-                else:
-                    lst.extend(x for x in found if x not in lst)
+            self._note_beyond(key, found)
         rows = np.array(sorted(facets), dtype=np.intp)
         adj = self.adj
         for A2 in neighbours:
@@ -617,6 +607,17 @@ class _Explorer:
             else:
                 lst.append(AS)
         return self.record(data, rows), neighbours
+
+    def _note_beyond(self, key, found):
+        """Index the active sets ``found`` beyond a degenerate facet under its rounded
+        hyperplane ``key`` (for :meth:`covering_known_neighbour`; ``None``: not indexed)."""
+        if key is None or not found:
+            return
+        lst = self.hidx.get(key)
+        if lst is None:
+            self.hidx[key] = list(found)
+        else:
+            lst.extend(x for x in found if x not in lst)
 
     def on_known_boundary(self, nrm, off):
         """True if the hyperplane ``nrm·t = off`` is certainly a supporting hyperplane of
@@ -715,14 +716,20 @@ class _Explorer:
             return None                     # the facet is split between several neighbours
         B = _toggle(_toggle(AS, int(a[pos[win[0]]])), i)
         d2 = self.region(B)
-        if d2 is None or nrm.dot(d2["center"]) - off <= self.tol_in:
-            return None
-        X = d2["E"].dot(VF.T)
-        X -= d2["e"][:, None]
-        if _max(X, axis=None) <= 1e-7:
+        if d2 is not None and self._covers(d2, nrm, off, VF.T):
             self.n_exchange += 1
             return B
         return None
+
+    def _covers(self, d2, nrm, off, VFT):
+        """True if region ``d2`` lies beyond the hyperplane ``nrm·t = off`` (its centre) and
+        contains every facet vertex (columns of ``VFT``) to 1e-7: by convexity it then
+        contains the whole facet and a full-dimensional set just beyond it."""
+        if nrm.dot(d2["center"]) - off <= self.tol_in:
+            return False
+        X = d2["E"].dot(VFT)
+        X -= d2["e"][:, None]
+        return _max(X, axis=None) <= 1e-7
 
     def covering_known_neighbour(self, data, j, dup, key):
         """A region already expanded next to this one that covers facet ``j`` entirely.
@@ -753,15 +760,13 @@ class _Explorer:
             if not d2:
                 continue
             if nrm.dot(d2["center"]) - off <= self.tol_in:
-                continue
+                continue                        # (checked before the facet's vertices are made)
             if VF is None:
                 VF = self.facet_vertices(data, j, dup)
                 if VF is None:
                     return None
                 VFT = VF.T
-            X = d2["E"].dot(VFT)
-            X -= d2["e"][:, None]
-            if _max(X, axis=None) <= 1e-7:
+            if self._covers(d2, nrm, off, VFT):
                 self.n_known_cover += 1
                 return B
         return None
