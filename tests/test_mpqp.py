@@ -326,6 +326,55 @@ def test_lp_certificate_is_not_loosened_by_far_rows():
     assert ok and np.array_equal(x, [1.0, 0.3])
 
 
+def test_unsolved_highs_lp_is_retried_not_taken_as_empty():
+    # thesis nutrunner: the Chebyshev LP of the critical region of {8, 87} (rows in
+    # normalised t, offsets up to 6) hits DAQP's iteration limit, and HiGHS at 1e-10
+    # tolerances stopped without a status; the region (radius 1.68e-6) was taken as
+    # empty, and facets of its neighbours were left unresolved (a gap in the partition)
+    from empc.mpqp import lp as _lp
+    from empc.mpqp.solver import _Explorer
+    prob = nutrunner("thesis")
+    ex = _Explorer(prob)
+    r0 = _lp.LPStats.highs_retries
+    d = ex._region((8, 87))
+    assert d is not None
+    assert _lp.LPStats.highs_retries > r0                  # the path this test is about
+    orig = tuple(int(i) for i in ex.kept[[8, 87]])
+    assert d["radius"] == pytest.approx(_true_chebyshev_radius(prob, orig), rel=1e-6)
+    assert d["radius"] == pytest.approx(1.6775e-6, rel=1e-4)
+    assert np.all(d["E"] @ d["center"] + d["radius"] <= d["e"] + 1e-8)
+
+
+@pytest.mark.parametrize("c, nrm, warm, off, expect", [
+    # a facet piece of radius 1.9e-8 of region {11, 75}; beyond it the region of {11, 73}
+    # (radius 4.1e-8) reaches less than 5e-8 past the facet, the old smallest step
+    ([-0.9999999808556056, 0.3776683765592424, -0.36968989938508134, 0.5564882177052901,
+      -0.3277249053508049, -0.9995503683135086, -0.02994822855023557, 0.9999999808556056, 0.70383145412724],
+     [-5.7873569333816066e-08, -2.101507726560888e-05, -7.461640447063999e-06, -7.697605400043934e-05,
+      6.7136790929428025e-06, -0.9998082672771781, -0.019581169945969208, -7.194077347919239e-09,
+      2.342438988807087e-07], (11, 75), 0.9998951439563821, (11, 73)),
+    # a facet of {8,} (piece radius 8.7e-5) with the region of {8, 87} beyond it (the LP above)
+    ([-0.9999127011396347, 0.41795864706788194, -0.5578057554321011, 0.8885305188970891,
+      -0.47772495481390614, -0.9927747435584307, -0.12947275588539728, 0.9999127011396347, 0.9999127011396347],
+     [-4.486507423003389e-06, -0.0008953763953851467, -0.000345272362168746, -0.0030010931092350943,
+      3.708714052488332e-05, -0.9939340117002625, -0.10993275875751139, -8.002554389762164e-06,
+      -0.000200015038403648], (8,), 0.9979164518346504, (8, 87)),
+])
+def test_neighbour_across_thin_facet_pieces(c, nrm, warm, off, expect):
+    # facet pieces of the thesis nutrunner that the geometric step left unresolved
+    # (partition gaps) before the two fixes
+    from empc.mpqp.solver import _Explorer
+    ex = _Explorer(nutrunner("thesis"))
+    c, nrm = np.array(c), np.array(nrm)
+    r = 1.9e-8 if warm == (11, 75) else 8.7e-5
+    res = ex.neighbour_at(c, r, nrm, warm, off)
+    assert isinstance(res, tuple), res
+    S, d2 = res
+    assert S == expect and S != warm
+    assert np.max(d2["E"] @ c - d2["e"]) <= 1e-7                 # contains the facet point
+    assert d2["radius"] >= ex.min_radius
+
+
 # ------------------------------------------------------------------- errors
 def test_semidefinite_H_error_and_regularisation():
     H = np.array([[1.0, 0.0], [0.0, 0.0]])

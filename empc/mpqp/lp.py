@@ -26,6 +26,7 @@ class LPStats:
 
     daqp = 0
     highs = 0
+    highs_retries = 0
 
 
 _HIGHS_QUIET = False
@@ -120,6 +121,29 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     if st == highspy.HighsModelStatus.kOptimal:
         return np.array(h.getSolution().col_value), "optimal"
     if st == highspy.HighsModelStatus.kInfeasible:
+        return None, "infeasible"
+    # HiGHS can stop without a status at the 1e-10 tolerances on LPs with a wide range
+    # of row scales (nutrunner thesis: a region of Chebyshev radius 1.7e-6 came back
+    # unsolved, was taken as empty, and left a gap).  One retry at 1e-8; its point is
+    # accepted only if it satisfies every row to 1e-8 (1 + |A_i|·|x|).
+    LPStats.highs_retries += 1
+    try:
+        h.setOptionValue("primal_feasibility_tolerance", 1e-8)
+        h.setOptionValue("dual_feasibility_tolerance", 1e-8)
+        h.passModel(lp)
+        h.run()
+        st = h.getModelStatus()
+    finally:
+        h.setOptionValue("primal_feasibility_tolerance", 1e-10)
+        h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+    if st == highspy.HighsModelStatus.kOptimal:
+        x = np.array(h.getSolution().col_value)
+        Ax = Amat @ x
+        tol = 1e-8 * (1.0 + np.abs(Amat) @ np.abs(x))
+        if np.all(Ax - ru <= tol) and np.all(rl - Ax <= tol) and \
+                (lb is None or np.all(x >= np.asarray(lb) - 1e-8)) and (ub is None or np.all(x <= np.asarray(ub) + 1e-8)):
+            return x, "optimal"
+    elif st == highspy.HighsModelStatus.kInfeasible:
         return None, "infeasible"
     return None, "failed"
 

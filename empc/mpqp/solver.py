@@ -810,14 +810,30 @@ class _Explorer:
         return False
 
     def neighbour_at(self, c, r, nrm, warm=None, off=None):
-        """Optimal active set just beyond the facet point c (normal nrm, offset off)."""
+        """Optimal active set just beyond the facet point c (normal nrm, offset off).
+
+        Points ``t_on`` near ``c`` on the facet are pushed a step ``δ`` along the normal
+        and the QP there gives a candidate set S, accepted if its region contains both
+        points (to 1e-7).  ``δ = max(0.02 r σ, 50·tol_in)`` with ``σ = 1, 0.1, …, 1e-4``,
+        two random points each; if every QP was infeasible the facet lies on the boundary
+        of the feasible parameter set.  Otherwise, if nothing was accepted, two more
+        scales follow with the floor ``5·tol_in``: a neighbour thinner than 5e-8 beyond a
+        facet piece of radius ~1e-8 is reached only by the smaller step (those tries do
+        not count towards the infeasibility verdict, which the larger steps give).
+        ``warm`` is the active set of the region whose facet this is: it seeds the QP, and
+        it is never returned (with a step below the 1e-7 acceptance tolerance the region
+        itself would pass the containment test).
+        """
         infeasible = 0
         tries = 0
         asked = False
         p = self.p
         TE, Te = self.TE, self.Te
-        for attempt in range(5):
-            sc = 10.0 ** (-attempt)
+        for attempt in range(7):
+            if attempt == 5 and infeasible == tries:
+                return "infeasible"
+            sc = 10.0 ** (-attempt) if attempt < 5 else 10.0 ** (2 - attempt)
+            dmin = (50 if attempt < 5 else 5) * self.tol_in
             for _ in range(2):
                 self.tick()
                 tries += 1
@@ -825,7 +841,7 @@ class _Explorer:
                 v -= v.dot(nrm) * nrm
                 nv = np.sqrt(v.dot(v))
                 t_on = c + (0.3 * r * sc * self.rng.random() / nv) * v if nv > 0 else c.copy()
-                delta = max(0.02 * r * sc, 50 * self.tol_in)
+                delta = max(0.02 * r * sc, dmin)
                 t_out = t_on + delta * nrm
                 if _max(TE.dot(t_out) - Te) > 1e-12:
                     S = None
@@ -840,7 +856,7 @@ class _Explorer:
                         if self.on_feasible_boundary(nrm, off):
                             return "infeasible"
                     continue
-                if S == "failed":
+                if S == "failed" or S == warm:
                     continue
                 d2 = self.region(S)
                 if d2 is None:
@@ -848,8 +864,6 @@ class _Explorer:
                 E2, e2 = d2["E"], d2["e"]
                 if _max(E2.dot(t_out) - e2) <= 1e-7 and _max(E2.dot(t_on) - e2) <= 1e-7:
                     return S, d2
-        if infeasible == tries:
-            return "infeasible"
         return None
 
     def cover_facet(self, data, j, dup, fc, fr):
