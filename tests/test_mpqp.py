@@ -266,10 +266,10 @@ def test_delta_u_mpc_with_state_bounds_has_no_overlaps(Ts):
     check(prob, sol)
 
 
-def _true_chebyshev_radius(prob, active):
-    """Chebyshev radius (normalised t) of CR_active rebuilt from the KKT system of the problem
-    data, by scipy's linprog: independent of the solver's own LP code."""
-    from scipy.optimize import linprog
+def _true_cr_rows(prob, active):
+    """Rows ``Gt t <= gt`` (unit rows, normalised t, box rows included) of the critical region
+    of ``active`` rebuilt from the KKT system of the problem data: independent of the
+    solver's own code."""
     a = list(active)
     n, p, k = prob.n, prob.p, len(a)
     N = np.setdiff1d(np.arange(prob.m), a)
@@ -283,9 +283,42 @@ def _true_chebyshev_radius(prob, active):
     nr = np.linalg.norm(Gt, axis=1)
     Gt = np.vstack([Gt[nr > 1e-12] / nr[nr > 1e-12, None], np.eye(p), -np.eye(p)])
     gt = np.concatenate([gt[nr > 1e-12] / nr[nr > 1e-12], np.ones(2 * p)])
+    return Gt, gt
+
+
+def _true_chebyshev_radius(prob, active):
+    """Chebyshev radius (normalised t) of CR_active rebuilt from the KKT system of the problem
+    data, by scipy's linprog: independent of the solver's own LP code."""
+    from scipy.optimize import linprog
+    Gt, gt = _true_cr_rows(prob, active)
+    p = prob.p
     res = linprog(np.r_[np.zeros(p), -1.0], A_ub=np.hstack([Gt, np.ones((Gt.shape[0], 1))]), b_ub=gt,
                   bounds=[(None, None)] * p + [(None, 1.0)], method="highs")
     return -res.fun if res.status == 0 else -np.inf
+
+
+@pytest.mark.parametrize("make", [lambda: chain_of_masses(2, 1, N=5), lambda: nutrunner("hp60")],
+                         ids=["chain N=5", "nutrunner Hp=60"])
+def test_stored_regions_lie_inside_their_true_critical_regions(make):
+    # the stored rows of a region are the facets the solver found; if it missed one, the
+    # stored polytope is larger than the critical region and overlaps its neighbours by a
+    # sliver that random samples rarely hit (a facet oracle that dropped facets of radius
+    # ~1e-6 passed verify with 3000 samples, with rows violated by up to 0.46 here).  Each
+    # region's vertices (scipy's Qhull halfspace intersection) must satisfy every row of
+    # the critical region rebuilt from the KKT system.
+    from scipy.spatial import HalfspaceIntersection
+    prob = make()
+    sol = solve(prob)
+    sc, c0 = (prob.theta_max - prob.theta_min) / 2, (prob.theta_max + prob.theta_min) / 2
+    eye = np.eye(prob.p)
+    worst = -np.inf
+    for r in sol.regions:
+        Es = np.vstack([r.E * sc, eye, -eye])
+        es = np.concatenate([r.e - r.E @ c0, np.ones(2 * prob.p)])
+        V = HalfspaceIntersection(np.hstack([Es, -es[:, None]]), (r.center - c0) / sc).intersections
+        Gt, gt = _true_cr_rows(prob, r.active)
+        worst = max(worst, float((Gt @ V.T - gt[:, None]).max()))
+    assert worst <= 1e-8, worst
 
 
 def test_thin_regions_are_real_and_do_not_overlap():
