@@ -120,12 +120,27 @@ def run_ppopt(prob, algo, timeout):
 
 
 # ------------------------------------------------------------------------- empc
+def time_empc(prob, repeats, workers=1):
+    """CPU seconds of ``repeats`` further solves (no verification), for the solves of
+    empc that follow PPOPT's runs (see :func:`main`)."""
+    cpu = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for _ in range(max(0, int(repeats))):
+            c0 = time.process_time()
+            solve(prob, workers=workers)
+            cpu.append(time.process_time() - c0)
+    return cpu
+
+
 def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
     """Solve ``repeats`` times (once under a time limit) and report the median CPU seconds.
 
     A run of a fraction of a second is at the mercy of the shared machine (the same solve
     measured 0.19 s and 0.41 s in two runs), so empc's figure is the median of a few
-    repeats; PPOPT's runs are long enough (tens of seconds) to be measured once.
+    repeats; PPOPT's runs are long enough (tens of seconds) to be measured once.  The
+    list of CPU times is returned too (``cpu``): :func:`main` adds the solves it times
+    after PPOPT's runs.
     """
     if time_limit is not None:
         repeats = 1
@@ -141,7 +156,7 @@ def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
     t1 = time.perf_counter()
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
-    return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), wall=float(np.median(walls)),
+    return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), wall=float(np.median(walls)), cpu=cpu,
                 status=sol.status, stats=sol.stats, report=rep,
                 laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
                 verify_seconds=time.perf_counter() - t1, warnings=sorted({str(x.message) for x in w}))
@@ -185,7 +200,7 @@ def main():
                     help="give every PPOPT algorithm the full timeout, even after a faster one finished")
     ap.add_argument("--only", default="", help="substring filter on problem names")
     ap.add_argument("--n-verify", type=int, default=10_000)
-    ap.add_argument("--repeats", type=int, default=3, help="empc solves per problem (median CPU time reported)")
+    ap.add_argument("--repeats", type=int, default=3, help="empc solves per problem before PPOPT (and repeats - 1 after it; the median CPU time of all is reported)")
     ap.add_argument("--stretch-time", type=float, default=1800.0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mpqp.md"))
     ap.add_argument("--ablation", action="store_true",
@@ -238,6 +253,14 @@ def main():
                 if pp[a]["status"] == "timeout" and cap < args.timeout:
                     pp[a]["status"] = f"slower (stopped at {cap:.0f} s wall)"
                 print(f"   PPOPT {a}: {pp[a]}", flush=True)
+        if e and pp and not stretch and args.repeats > 1:
+            # the machine's speed drifts over minutes (both tools' times moved by up to 1.4x
+            # between two runs of this script): empc is timed again right after PPOPT's runs,
+            # so that its median spans the same stretch of time as PPOPT's measurement
+            e["cpu"] = e["cpu"] + time_empc(prob, args.repeats - 1)
+            e["seconds"] = float(np.median(e["cpu"]))
+            print(f"   empc after PPOPT: {', '.join(f'{x:.3f}' for x in e['cpu'])} s -> median {e['seconds']:.3f} s",
+                  flush=True)
         rows.append((label, prob, e, pp))
 
     write_report(rows, args, algos)
@@ -352,9 +375,11 @@ def write_report(rows, args, algos):
              "the best so far, marked 'slower'; the fastest completed run is compared and its region count "
              "is the one shown). "
              "PPOPT time includes building its `MPQP_Program` (which removes redundant constraints). "
-             f"empc time is `empc.mpqp.solve` (single process), the median of {args.repeats} solves "
-             "(a solve of a fraction of a second varies by 2× on this shared machine; PPOPT's runs of "
-             "tens of seconds are timed once). "
+             f"empc time is `empc.mpqp.solve` (single process), the median of {2 * args.repeats - 1} solves: "
+             f"{args.repeats} before PPOPT's runs and {args.repeats - 1} right after them, so that empc's figure "
+             "spans the same stretch of time as PPOPT's (a solve of a fraction of a second varies by 2× on "
+             "this shared machine, and its speed drifts over minutes; PPOPT's runs of tens of seconds are "
+             "timed once). "
              "**Seconds are CPU seconds of the solving process** (`time.process_time`, all its threads), "
              "because the 2-core machine was shared with other jobs during the run; PPOPT's timeout is "
              "wall-clock. "
