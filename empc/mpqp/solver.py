@@ -816,10 +816,12 @@ class _Explorer:
         and the QP there gives a candidate set S, accepted if its region contains both
         points (to 1e-7).  ``δ = max(0.02 r σ, 50·tol_in)`` with ``σ = 1, 0.1, …, 1e-4``,
         two random points each; if every QP was infeasible the facet lies on the boundary
-        of the feasible parameter set.  Otherwise, if nothing was accepted, two more
-        scales follow with the floor ``5·tol_in``: a neighbour thinner than 5e-8 beyond a
-        facet piece of radius ~1e-8 is reached only by the smaller step (those tries do
-        not count towards the infeasibility verdict, which the larger steps give).
+        of the feasible parameter set.  Otherwise, if nothing was accepted, two tries
+        each follow with the smaller floors ``20, 10, 5 × tol_in`` (``σ = 1e-3``): a
+        neighbour thinner than 5e-8 beyond a facet piece of radius 1e-8…2e-7 is reached
+        only by a smaller step, and a too small one lands in a lower-dimensional active
+        set (those tries do not count towards the infeasibility verdict, which the larger
+        steps give).
         ``warm`` is the active set of the region whose facet this is: it seeds the QP, and
         it is never returned (with a step below the 1e-7 acceptance tolerance the region
         itself would pass the containment test).
@@ -829,11 +831,13 @@ class _Explorer:
         asked = False
         p = self.p
         TE, Te = self.TE, self.Te
-        for attempt in range(7):
+        for attempt in range(5 + len(_SMALL_STEPS)):
             if attempt == 5 and infeasible == tries:
                 return "infeasible"
-            sc = 10.0 ** (-attempt) if attempt < 5 else 10.0 ** (2 - attempt)
-            dmin = (50 if attempt < 5 else 5) * self.tol_in
+            if attempt < 5:
+                sc, dmin = 10.0 ** (-attempt), 50 * self.tol_in
+            else:
+                sc, dmin = 1e-3, _SMALL_STEPS[attempt - 5] * self.tol_in
             for _ in range(2):
                 self.tick()
                 tries += 1
@@ -1017,6 +1021,12 @@ class _Explorer:
                 f"(LP margin {smax:.3e}); the feasible parameter set is empty or lower-dimensional")
         raise RuntimeError("could not find a full-dimensional critical region to start from; "
                            "the feasible parameter set may be lower-dimensional")
+
+
+#: floors of the step beyond a facet (in units of tol_in) tried by neighbour_at after the
+#: usual 50·tol_in: on the thesis-size nutrunner the neighbour beyond facet pieces of
+#: radius 1.9e-8 and 1.8e-7 is reached at a step of 1e-8 but not at 5e-8 (nor at 1e-9)
+_SMALL_STEPS = (20, 10, 5)
 
 
 def _toggle(AS, i):
