@@ -330,6 +330,9 @@ def test_thin_regions_are_real_and_do_not_overlap():
     # (an overlap with a wrong law, error 3.6e3, depending on the ray directions).
     prob = chain_of_masses(2, 1, N=10)
     sol = solve(prob)
+    # pieces of radius ~3e-8 where the QP 5e-8 beyond the facet still gives the region's own
+    # active set are covered by it (refusing that left 3 pieces unresolved)
+    assert sol.stats["unresolved_facets"] == 0
     thin = [r for r in sol.regions if r.radius < 1e-5]
     assert thin                                   # the case this test is about
     for r in thin:

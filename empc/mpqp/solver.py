@@ -822,9 +822,12 @@ class _Explorer:
         only by a smaller step, and a too small one lands in a lower-dimensional active
         set (those tries do not count towards the infeasibility verdict, which the larger
         steps give).
-        ``warm`` is the active set of the region whose facet this is: it seeds the QP, and
-        it is never returned (with a step below the 1e-7 acceptance tolerance the region
-        itself would pass the containment test).
+        ``warm`` is the active set of the region whose facet this is: it seeds the QP.  The
+        usual tries accept it too: if the QP 5e-8 or more beyond the facet still gives it
+        (a row that changes very slowly across the hyperplane, on pieces of radius ~3e-8
+        of the chain of masses N = 10), its law holds there and its region contains the
+        points to 1e-7, so the piece is covered.  The smaller steps never accept it: that
+        close to the facet the containment test would pass for any QP answer of ``warm``.
         """
         infeasible = 0
         tries = 0
@@ -860,7 +863,7 @@ class _Explorer:
                         if self.on_feasible_boundary(nrm, off):
                             return "infeasible"
                     continue
-                if S == "failed" or S == warm:
+                if S == "failed" or (S == warm and attempt >= 5):
                     continue
                 d2 = self.region(S)
                 if d2 is None:
