@@ -120,17 +120,19 @@ def run_ppopt(prob, algo, timeout):
 
 
 # ------------------------------------------------------------------------- empc
-def time_empc(prob, repeats, workers=1):
-    """CPU seconds of ``repeats`` further solves (no verification), for the solves of
-    empc that follow PPOPT's runs (see :func:`main`)."""
-    cpu = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for _ in range(max(0, int(repeats))):
+def time_empc(prob, repeats, time_limit=None, workers=1):
+    """``repeats`` solves: (CPU seconds, wall seconds, the last solution, warning texts)."""
+    cpu, walls = [], []
+    sol = None
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        for _ in range(int(repeats)):
+            t0 = time.perf_counter()
             c0 = time.process_time()
-            solve(prob, workers=workers)
+            sol = solve(prob, time_limit=time_limit, workers=workers)
+            walls.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
-    return cpu
+    return cpu, walls, sol, sorted({str(x.message) for x in w})
 
 
 def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
@@ -144,22 +146,14 @@ def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
     """
     if time_limit is not None:
         repeats = 1
-    cpu, walls = [], []
-    with warnings.catch_warnings(record=True) as w:
-        warnings.simplefilter("always")
-        for _ in range(max(1, int(repeats))):
-            t0 = time.perf_counter()
-            c0 = time.process_time()
-            sol = solve(prob, time_limit=time_limit, workers=workers)
-            walls.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
+    cpu, walls, sol, warned = time_empc(prob, max(1, int(repeats)), time_limit, workers)
     t1 = time.perf_counter()
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
     return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), wall=float(np.median(walls)), cpu=cpu,
                 status=sol.status, stats=sol.stats, report=rep,
                 laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
-                verify_seconds=time.perf_counter() - t1, warnings=sorted({str(x.message) for x in w}))
+                verify_seconds=time.perf_counter() - t1, warnings=warned)
 
 
 def machine():
@@ -253,11 +247,11 @@ def main():
                 if pp[a]["status"] == "timeout" and cap < args.timeout:
                     pp[a]["status"] = f"slower (stopped at {cap:.0f} s wall)"
                 print(f"   PPOPT {a}: {pp[a]}", flush=True)
-        if e and pp and not stretch and args.repeats > 1:
+        if e and not stretch and args.repeats > 1:
             # the machine's speed drifts over minutes (both tools' times moved by up to 1.4x
             # between two runs of this script): empc is timed again right after PPOPT's runs,
             # so that its median spans the same stretch of time as PPOPT's measurement
-            e["cpu"] = e["cpu"] + time_empc(prob, args.repeats - 1)
+            e["cpu"] = e["cpu"] + time_empc(prob, args.repeats - 1)[0]
             e["seconds"] = float(np.median(e["cpu"]))
             print(f"   empc after PPOPT: {', '.join(f'{x:.3f}' for x in e['cpu'])} s -> median {e['seconds']:.3f} s",
                   flush=True)

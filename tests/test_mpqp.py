@@ -381,35 +381,35 @@ def test_unsolved_highs_lp_is_retried_not_taken_as_empty():
     assert np.all(d["E"] @ d["center"] + d["radius"] <= d["e"] + 1e-8)
 
 
-@pytest.mark.parametrize("c, nrm, warm, off", [
+@pytest.mark.parametrize("c, nrm, warm, off, r", [
     # a facet piece of radius 1.9e-8 of region {11, 75}; beyond it the region of {11, 73}
     # (radius 4.1e-8) reaches less than 5e-8 past the facet, the old smallest step
     ([-0.9999999808556056, 0.3776683765592424, -0.36968989938508134, 0.5564882177052901,
       -0.3277249053508049, -0.9995503683135086, -0.02994822855023557, 0.9999999808556056, 0.70383145412724],
      [-5.7873569333816066e-08, -2.101507726560888e-05, -7.461640447063999e-06, -7.697605400043934e-05,
       6.7136790929428025e-06, -0.9998082672771781, -0.019581169945969208, -7.194077347919239e-09,
-      2.342438988807087e-07], (11, 75), 0.9998951439563821),
+      2.342438988807087e-07], (11, 75), 0.9998951439563821, 1.9e-8),
     # a facet of {8,} (piece radius 8.7e-5) with the region of {8, 87} beyond it (the LP above)
     ([-0.9999127011396347, 0.41795864706788194, -0.5578057554321011, 0.8885305188970891,
       -0.47772495481390614, -0.9927747435584307, -0.12947275588539728, 0.9999127011396347, 0.9999127011396347],
      [-4.486507423003389e-06, -0.0008953763953851467, -0.000345272362168746, -0.0030010931092350943,
       3.708714052488332e-05, -0.9939340117002625, -0.10993275875751139, -8.002554389762164e-06,
-      -0.000200015038403648], (8,), 0.9979164518346504),
+      -0.000200015038403648], (8,), 0.9979164518346504, 8.7e-5),
     # a piece of radius 1.8e-7 of region {75, 128}: the region of {73, 128} (radius 4.5e-8)
     # contains the points 1e-8 beyond it, but not those 5e-8 or 5e-9 beyond
     ([0.9999998215058475, 0.5965843119083721, -0.6207046514720324, 0.8350941535276154,
       -0.54249382861277, -0.9994700403995814, -0.03535973713854519, -0.9999998215058475, 0.9999998215058475],
      [-5.40887981499011e-08, -2.0019915970800987e-05, -7.104793427953524e-06, -7.092022973942836e-05,
       6.587480699175184e-06, -0.9998154405359584, -0.019211437766201375, -6.223771302011698e-09,
-      7.00637938358906e-07], (75, 128), 0.9998952105805479),
+      7.00637938358906e-07], (75, 128), 0.9998952105805479, 1.78e-7),
 ])
-def test_neighbour_across_thin_facet_pieces(c, nrm, warm, off):
-    # facet pieces of the thesis nutrunner that the geometric step left unresolved
-    # (partition gaps) before the two fixes
+def test_neighbour_across_thin_facet_pieces(c, nrm, warm, off, r):
+    # facet pieces (Chebyshev centre c, radius r) of the thesis nutrunner that the
+    # geometric step left unresolved (possible partition gaps) before the HiGHS retry and
+    # the smaller steps of neighbour_at
     from empc.mpqp.solver import _Explorer
     ex = _Explorer(nutrunner("thesis"))
     c, nrm = np.array(c), np.array(nrm)
-    r = {(11, 75): 1.9e-8, (8,): 8.7e-5, (75, 128): 1.78e-7}[warm]
     res = ex.neighbour_at(c, r, nrm, warm, off)
     assert isinstance(res, tuple), res
     S, d2 = res

@@ -834,13 +834,10 @@ class _Explorer:
         asked = False
         p = self.p
         TE, Te = self.TE, self.Te
-        for attempt in range(5 + len(_SMALL_STEPS)):
-            if attempt == 5 and infeasible == tries:
-                return "infeasible"
-            if attempt < 5:
-                sc, dmin = 10.0 ** (-attempt), 50 * self.tol_in
-            else:
-                sc, dmin = 1e-3, _SMALL_STEPS[attempt - 5] * self.tol_in
+        for sc, floor, small in _NEIGHBOUR_STEPS:
+            if small and infeasible == tries:
+                return "infeasible"          # (reached only before the first small step)
+            dmin = floor * self.tol_in
             for _ in range(2):
                 self.tick()
                 tries += 1
@@ -863,7 +860,7 @@ class _Explorer:
                         if self.on_feasible_boundary(nrm, off):
                             return "infeasible"
                     continue
-                if S == "failed" or (S == warm and attempt >= 5):
+                if S == "failed" or (small and S == warm):
                     continue
                 d2 = self.region(S)
                 if d2 is None:
@@ -1026,10 +1023,12 @@ class _Explorer:
                            "the feasible parameter set may be lower-dimensional")
 
 
-#: floors of the step beyond a facet (in units of tol_in) tried by neighbour_at after the
-#: usual 50·tol_in: on the thesis-size nutrunner the neighbour beyond facet pieces of
-#: radius 1.9e-8 and 1.8e-7 is reached at a step of 1e-8 but not at 5e-8 (nor at 1e-9)
-_SMALL_STEPS = (20, 10, 5)
+#: the scales σ of neighbour_at, with the floor of its step (in units of tol_in) and
+#: whether it is one of the small steps: the usual σ = 1 … 1e-4 with the floor 50, then
+#: the floors 20, 10, 5 (σ = 1e-3) tried only if those accept nothing (on the thesis-size
+#: nutrunner the region beyond some facet pieces of radius 1e-8…2e-7 holds the points
+#: 1e-8 beyond the facet, but not those 5e-8 or 1e-9 beyond)
+_NEIGHBOUR_STEPS = tuple((10.0 ** (-a), 50, False) for a in range(5)) + tuple((1e-3, f, True) for f in (20, 10, 5))
 
 
 def _toggle(AS, i):
