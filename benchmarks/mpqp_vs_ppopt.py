@@ -263,7 +263,7 @@ def main():
 ABL_BEGIN = "<!-- ablation-begin -->"
 ABL_END = "<!-- ablation-end -->"
 TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
-               "boundary_cache", "known_neighbours", "exchange", "blas_single_thread")
+               "boundary_cache", "known_neighbours", "exchange", "c_kernel", "blas_single_thread")
 
 
 def run_ablation(args):

@@ -370,7 +370,7 @@ def test_unsolved_highs_lp_is_retried_not_taken_as_empty():
     from empc.mpqp import lp as _lp
     from empc.mpqp.solver import _Explorer
     prob = nutrunner("thesis")
-    ex = _Explorer(prob)
+    ex = _Explorer(prob, tuning={"c_kernel": False})       # the rows bit for bit as captured
     r0 = _lp.LPStats.highs_retries
     d = ex._region((8, 87))
     assert d is not None
@@ -379,6 +379,10 @@ def test_unsolved_highs_lp_is_retried_not_taken_as_empty():
     assert d["radius"] == pytest.approx(_true_chebyshev_radius(prob, orig), rel=1e-6)
     assert d["radius"] == pytest.approx(1.6775e-6, rel=1e-4)
     assert np.all(d["E"] @ d["center"] + d["radius"] <= d["e"] + 1e-8)
+    # the C kernel's rows (equal up to round-off) give the same region; there DAQP's
+    # answer passes the certificate, whose rows hold to 1e-10 (1 + |A_i|·|x|)
+    dk = _Explorer(prob)._region((8, 87))
+    assert dk is not None and dk["radius"] == pytest.approx(d["radius"], abs=2e-10)
 
 
 @pytest.mark.parametrize("c, nrm, warm, off, r", [

@@ -9,6 +9,8 @@ success (or infeasibility) the LP is re-solved with HiGHS' dual simplex.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import daqp
 import highspy
@@ -19,6 +21,24 @@ _INF = 1e30
 #: DAQP's proximal LP iterations are capped; a capped LP goes to HiGHS, which is
 #: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).
 DAQP_LP_ITER_LIMIT = 400
+
+
+#: ``(empc_mpqp_lp_certify, ffi.from_buffer)`` of the C kernel while a solve that uses it
+#: runs (:func:`kernel_certificates`), else ``None``: the numpy quick certificate
+_KERN = None
+
+
+@contextlib.contextmanager
+def kernel_certificates(mod):
+    """Within the block, :func:`_certify` runs its quick test in the C kernel ``mod``
+    (:mod:`empc.mpqp._ckernel`; ``None``: numpy)."""
+    global _KERN
+    old = _KERN
+    _KERN = None if mod is None else (mod.lib.empc_mpqp_lp_certify, mod.ffi.from_buffer)
+    try:
+        yield
+    finally:
+        _KERN = old
 
 
 class LPStats:
@@ -172,6 +192,16 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None, sc=None):
     lam = np.asarray(lam)
     if sc is None:
         sc = 1.0 + _max(np.abs(c))
+    kern = _KERN
+    if kern is not None and A.shape[1] <= 64 and A.flags.c_contiguous:
+        # the quick test below in one C call (the same tolerances; lower bounds checked too)
+        fn, fb = kern
+        try:
+            ok = fn(A.shape[0], A.shape[1], fb(c), fb(A), fb(bu), fb(bl), fb(x), fb(lam), sc)
+        except (TypeError, ValueError, BufferError):      # an argument that is no plain buffer
+            ok = None
+        if ok is not None:
+            return (True, x) if ok else _certify_full(c, A, bu, bl, x, lam, absA, sc)
     # quick certificate with DAQP's own multipliers (the same tests as below, with the
     # reductions and products called directly: this path is taken for almost every LP)
     res = A.T.dot(lam)
@@ -198,6 +228,14 @@ def _certify(c, A, bu, bl, x, lam, bscale=None, absA=None, sc=None):
                 dual = lu @ np.where(lu >= 0, bu[used], bl[used])
             if abs(cx + dual) <= 1e-10 * (sc + abs(cx)):
                 return True, x
+    return _certify_full(c, A, bu, bl, x, lam, absA, sc)
+
+
+def _certify_full(c, A, bu, bl, x, lam, absA, sc):
+    """The full test of :func:`_certify` (multipliers by least squares on the active rows,
+    the point projected onto them).  A non-finite answer is never certified."""
+    if not np.all(np.isfinite(x)) or not np.all(np.isfinite(lam)):
+        return False, x
     if absA is None:
         absA = np.abs(A)
     lmax = np.abs(lam).max() if lam.size else 0.0

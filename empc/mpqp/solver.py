@@ -46,6 +46,7 @@ from scipy.linalg import cho_solve, solve_triangular
 from scipy.linalg.lapack import dpotrf as _dpotrf, dpotrs as _dpotrs
 
 from . import _blas
+from . import _ckernel
 from . import lp as _lp
 from .problem import MPQP
 from .solution import CriticalRegion, MPQPSolution
@@ -84,7 +85,7 @@ class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
     TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
-              "boundary_cache", "known_neighbours", "exchange", "blas_single_thread")
+              "boundary_cache", "known_neighbours", "exchange", "c_kernel", "blas_single_thread")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
                  seed: int = 0, tuning: dict | None = None):
@@ -187,6 +188,17 @@ class _Explorer:
             a.setflags(write=False)
         self.mk = kept.size
         self.G = M @ M.T
+        #: the C kernel (``_ckernel``) and the C-contiguous arrays it reads, or None
+        self._kern = None
+        if self.tune["c_kernel"] and p + 1 <= 64:
+            mod = _ckernel.load()
+            if mod is not None:
+                fb = mod.ffi.from_buffer
+                self._kG = np.ascontiguousarray(self.G, dtype=np.float64)
+                self._kD = np.ascontiguousarray(self.Dbar, dtype=np.float64)
+                self._kTE = np.ascontiguousarray(self.TE, dtype=np.float64)
+                self._kTe = np.ascontiguousarray(self.Te, dtype=np.float64)
+                self._kern = (mod.lib, fb, fb(self._kG), fb(self._kD), fb(self._kTE), fb(self._kTe))
         self._inv_s = 1.0 / self.sth
         W = np.zeros((p + 1, p + 1))
         W[:p, :p] = np.diag(self._inv_s)
@@ -329,6 +341,8 @@ class _Explorer:
         k = len(AS)
         if k > self.n:
             return None
+        if self._kern is not None:
+            return self._region_c(AS, k)
         Dbar = self.Dbar
         if k:
             a = np.array(AS, dtype=np.intp)
@@ -386,6 +400,42 @@ class _Explorer:
             return None
         return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r, rlp=rlp, L=Lc)
 
+    def _region_c(self, AS, k):
+        """:meth:`_region` with the rows computed by the C kernel
+        (``empc_mpqp_region``, the same maths and tolerances)."""
+        p = self.p
+        lib, fb, Gp, Dp, TEp, Tep = self._kern
+        npr = self.n_param_rows
+        mk = self.mk
+        a = np.array(AS, dtype=_CLONG)
+        Lt = np.empty((k, k))           # the kernel writes L column-major: Lt is Lᵀ row-major
+        Y = np.empty((k, p + 1))
+        A = np.empty((mk + npr + 1, p + 1))
+        bu = np.empty(mk + npr + 1)
+        lab = np.empty(mk + npr, dtype=_CLONG)
+        nl = lib.empc_mpqp_region(mk, p, Gp, Dp, k, fb(a), npr, TEp, Tep, self.dscale,
+                                  fb(Lt), fb(Y), fb(A), fb(bu), fb(lab))
+        if nl < 0:
+            return None
+        if nl == mk:
+            labels = self._labels_all
+            m = mk + npr
+        else:
+            m = nl + npr
+            A = A[:m + 1]
+            bu = bu[:m + 1]
+            labels = lab[:m].astype(np.intp)
+        Lc = Lt.T if k else None
+        if k == 0:
+            Y = self._Y0
+        E = A[:m, :p]
+        e = bu[:m].copy()
+        rlp = _lp.RegionLP.from_matrix(A, bu)
+        center, r = rlp.center()
+        if r < self.min_radius:
+            return None
+        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r, rlp=rlp, L=Lc)
+
     def is_full(self, AS):
         return self.region(AS) is not None
 
@@ -398,6 +448,10 @@ class _Explorer:
         E, e, c = data["E"], data["e"], data["center"]
         p = self.p
         nrow = E.shape[0]
+        if self._kern is not None and 2 <= p <= self.qhull_max_p:
+            res = self._qhull_facets_c(data, E, e, c, nrow)
+            if res is not None:
+                return self._hull_facet_rows(data, E, e, nrow, *res)
         slack = e - E.dot(c)
         # cheap filter: rows implied by the box
         cand = _sum(np.abs(E), axis=1) > e + 1e-12
@@ -405,12 +459,7 @@ class _Explorer:
         if 2 <= p <= self.qhull_max_p:
             res = self._qhull_facets(data, E, slack, cand)
             if res is not None:
-                hitrows, restrows = res
-                if restrows.size > 2 * p and self.tune["bounding_box"]:
-                    rest = np.zeros(nrow, bool)
-                    rest[restrows] = True
-                    restrows = self._bounding_box_filter(E, e, rest).nonzero()[0]
-                return self._facet_rows(data, hitrows, restrows, hull=True)
+                return self._hull_facet_rows(data, E, e, nrow, *res)
         is_hit = np.zeros(nrow, bool)
         rest = cand.copy()
         if self.tune["ray_shooting"]:
@@ -424,6 +473,15 @@ class _Explorer:
         if self.tune["bounding_box"] and np.count_nonzero(rest) > 2 * p:
             rest = self._bounding_box_filter(E, e, rest)
         return self._facet_rows(data, is_hit.nonzero()[0], rest.nonzero()[0])
+
+    def _hull_facet_rows(self, data, E, e, nrow, hitrows, restrows):
+        """Facet dictionary from the polar hull's facets and undecided rows (the latter
+        thinned by the bounding box first when there are many)."""
+        if restrows.size > 2 * self.p and self.tune["bounding_box"]:
+            rest = np.zeros(nrow, bool)
+            rest[restrows] = True
+            restrows = self._bounding_box_filter(E, e, rest).nonzero()[0]
+        return self._facet_rows(data, hitrows, restrows, hull=True)
 
     def _bounding_box_filter(self, E, e, rest):
         """``rest`` without the rows implied by the region's bounding box (2p LPs)."""
@@ -522,6 +580,33 @@ class _Explorer:
         dist = Q[und].dot(eq[:, :-1].T)
         dist += eq[:, -1]
         return hit, ci[und][_max(dist, axis=1) >= -1e-7]    # signed distances, < 0 inside
+
+    def _qhull_facets_c(self, data, E, e, c, nrow):
+        """:meth:`_qhull_facets` with the polar points and the reading of Qhull's answer
+        in the C kernel (``empc_mpqp_polar_points``, ``empc_mpqp_polar_classify``: the
+        same formulas and margins)."""
+        lib, fb = self._kern[0], self._kern[1]
+        p = self.p
+        slack = np.empty(nrow)
+        ci = np.empty(nrow, dtype=_CLONG)
+        Q = np.empty((nrow, p))
+        nc = lib.empc_mpqp_polar_points(nrow, p, p + 1, fb(data["rlp"].A), fb(e), fb(c), data["radius"],
+                                        2 * p, fb(slack), fb(ci), fb(Q))
+        Q = Q[:nc]
+        try:
+            simplices, eq = _convex_hull(Q)                 # eq: n·x + o <= 0 inside
+        except Exception:                                   # Qhull: degenerate / flat input
+            return None
+        data["hull_eq"] = eq
+        simplices = np.ascontiguousarray(simplices, dtype=np.intc)
+        eq = np.ascontiguousarray(eq)
+        hit = np.empty(nc, dtype=_CLONG)
+        und = np.empty(nc, dtype=_CLONG)
+        nund = np.zeros(1, dtype=np.intc)
+        mark = np.empty(nc, dtype=np.intc)
+        nh = lib.empc_mpqp_polar_classify(nc, p, fb(Q), fb(ci), simplices.shape[0], fb(simplices),
+                                          eq.shape[0], fb(eq), fb(hit), fb(und), fb(nund), fb(mark))
+        return hit[:nh].astype(np.intp), und[:int(nund[0])].astype(np.intp)
 
     def region_vertices(self, data):
         """Vertices of a region from its polar hull (``None`` if not known).
@@ -1031,6 +1116,10 @@ class _Explorer:
 _NEIGHBOUR_STEPS = tuple((10.0 ** (-a), 50, False) for a in range(5)) + tuple((1e-3, f, True) for f in (20, 10, 5))
 
 
+#: numpy dtype of C ``long`` (the kernel's index type; not ``np.int_`` on every platform)
+_CLONG = np.dtype("l")
+
+
 def _toggle(AS, i):
     """The sorted tuple AS with i removed if present, else inserted."""
     k = bisect.bisect_left(AS, i)
@@ -1147,9 +1236,11 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         Switch individual accelerations off (for benchmarking them), e.g.
         ``{"polar_hull": False}``; keys ``ray_shooting``, ``polar_hull``,
         ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``,
-        ``boundary_cache``, ``known_neighbours``, ``exchange``, ``blas_single_thread`` (all on by
-        default; the last runs the call with single-threaded BLAS, see
-        ``docs/mpqp.md`` §4).
+        ``boundary_cache``, ``known_neighbours``, ``exchange``, ``c_kernel``,
+        ``blas_single_thread`` (all on by default; ``c_kernel`` computes each region's
+        rows, its LP certificate and its polar points in compiled C, see
+        :mod:`empc.mpqp._ckernel`; the last runs the call with single-threaded BLAS,
+        see ``docs/mpqp.md`` §4).
         The result does not depend on them.
 
     Returns
@@ -1176,7 +1267,9 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     t_start = time.perf_counter()
     tuning = dict(tuning or {})
     one_thread = bool(tuning.pop("blas_single_thread", True))
-    with (_blas.single_threaded() if one_thread else contextlib.nullcontext()):
+    kernel = _ckernel.load() if tuning.get("c_kernel", True) else None
+    with (_blas.single_threaded() if one_thread else contextlib.nullcontext()), \
+            _lp.kernel_certificates(kernel):
         return _solve(prob, max_regions, time_limit, progress, workers, regularize, min_radius, seed,
                       tuning, t_start)
 

@@ -1,0 +1,190 @@
+"""The C kernel of the mpQP solver (``c_runtime/host/empc_mpqp_kernel.c``) against its
+numpy reference path: the same rows, certificates, polar facets and partitions."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from empc.mpqp import MPQP, solve, verify
+from empc.mpqp import _ckernel
+from empc.mpqp import lp as _lp
+from empc.mpqp import solver as _solver
+from empc.mpqp.problems import chain_of_masses, double_integrator, nutrunner, random_mpqp
+
+
+def _weakly_active():
+    # z2 <= 0 is active with λ ≡ 0 (a constant row: the kernel's dropped-row path)
+    return MPQP(np.eye(2), np.zeros(2), np.array([[-1.0, 0.0], [0.0, 0.0]]),
+                np.array([[0.0, 1.0], [1.0, 0.0]]), np.zeros(2), np.array([[0.0, 0.0], [0.0, 1.0]]),
+                -np.ones(2), np.ones(2))
+
+
+PROBLEMS = {
+    "double integrator N=10": lambda: double_integrator(10),
+    "random p=3": lambda: random_mpqp(3, 8, 20, seed=0),
+    "random p=6": lambda: random_mpqp(6, 10, 15, seed=0),
+    "chain N=3 (degenerate)": lambda: chain_of_masses(2, 1, N=3),
+    "nutrunner Hp=60 (p=9)": lambda: nutrunner("hp60"),
+    "weakly active (constant rows)": _weakly_active,
+}
+
+
+def test_kernel_is_built_and_used_here():
+    mod = _ckernel.load()
+    assert mod is not None, _ckernel.load_error()
+    ex = _solver._Explorer(random_mpqp(3, 8, 20, seed=0))
+    assert ex._kern is not None
+    assert _solver._Explorer(random_mpqp(3, 8, 20, seed=0), tuning={"c_kernel": False})._kern is None
+
+
+@pytest.mark.parametrize("name", list(PROBLEMS))
+def test_c_kernel_gives_the_numpy_partition(name):
+    prob = PROBLEMS[name]()
+    ref = solve(prob, tuning={"c_kernel": False})
+    sol = solve(prob)
+    assert sol.status == ref.status == "complete"
+    a = {r.active: r for r in ref.regions}
+    b = {r.active: r for r in sol.regions}
+    assert set(a) == set(b)
+    for AS, r in a.items():
+        q = b[AS]
+        scale = 1.0 + np.abs(r.K).max() + np.abs(r.k).max()
+        assert np.abs(r.K - q.K).max() <= 1e-9 * scale, AS
+        assert np.abs(r.k - q.k).max() <= 1e-9 * scale, AS
+        # the same facets (as unit rows [E e], in any order)
+        R = np.column_stack([r.E, r.e]) / np.linalg.norm(r.E, axis=1, keepdims=True)
+        Q = np.column_stack([q.E, q.e]) / np.linalg.norm(q.E, axis=1, keepdims=True)
+        assert R.shape == Q.shape, AS
+        d = np.abs(R[:, None, :] - Q[None, :, :]).max(axis=2)
+        assert d.min(axis=1).max() <= 1e-7 and d.min(axis=0).max() <= 1e-7, AS
+    rep = verify(prob, sol, n_samples=2000, seed=2, domain="feasible" if "nutrunner" in name else "box")
+    assert rep.n_uncovered == 0 and rep.n_overlap_conflicts == 0 and rep.max_rel_error <= 1e-6, rep
+
+
+@pytest.mark.parametrize("name", ["random p=3", "chain N=3 (degenerate)", "weakly active (constant rows)",
+                                  "nutrunner Hp=60 (p=9)"])
+def test_kernel_region_rows_match_numpy(name):
+    prob = PROBLEMS[name]()
+    sol = solve(prob)
+    ex_c = _solver._Explorer(prob)
+    ex_n = _solver._Explorer(prob, tuning={"c_kernel": False})
+    rng = np.random.default_rng(0)
+    idx = {int(i): j for j, i in enumerate(ex_n.kept)}         # constraint -> kept row
+    sets = [tuple(sorted(idx[i] for i in r.active)) for r in sol.regions]
+    # also candidates that are no region: one row toggled (LICQ broken, empty, thin)
+    sets += [_solver._toggle(AS, int(rng.integers(ex_n.mk))) for AS in sets[:40]]
+    n_none = 0
+    for AS in sets:
+        dn, dc = ex_n._region(AS), ex_c._region(AS)
+        assert (dn is None) == (dc is None), AS
+        if dn is None:
+            n_none += 1
+            continue
+        assert np.array_equal(dn["labels"], dc["labels"])
+        sc = 1.0 + np.abs(dn["e"]).max()
+        # round-off only (the rows are scaled by |S_i[:p]|, which can be small)
+        assert np.abs(dn["E"] - dc["E"]).max() <= 1e-9 * sc
+        assert np.abs(dn["e"] - dc["e"]).max() <= 1e-9 * sc
+        assert np.abs(dn["radius"] - dc["radius"]) <= 1e-10
+        if len(AS):
+            assert np.abs(dn["Y"] - dc["Y"]).max() <= 1e-10 * (1.0 + np.abs(dn["Y"]).max())
+            # the same lower Cholesky factor (LAPACK leaves the upper triangle as it was)
+            Ln = np.tril(dn["L"])
+            assert np.array_equal(np.tril(dc["L"]), dc["L"])
+            assert np.abs(Ln - dc["L"]).max() <= 1e-12 * np.abs(Ln).max()
+    if "weakly" not in name:     # (its 2 constraints give 4 regions, no other candidate)
+        assert n_none > 0        # the toggled sets include non-regions
+
+
+@pytest.mark.parametrize("name", ["random p=3", "random p=6", "chain N=3 (degenerate)"])
+def test_kernel_polar_facets_match_numpy(name):
+    prob = PROBLEMS[name]()
+    ex = _solver._Explorer(prob)
+    idx = {int(i): j for j, i in enumerate(ex.kept)}
+    n_hit = 0
+    for r in solve(prob).regions[:150]:
+        AS = tuple(sorted(idx[i] for i in r.active))
+        data = ex.region(AS)
+        E, e, c = data["E"], data["e"], data["center"]
+        slack = e - E.dot(c)
+        cand = np.abs(E).sum(axis=1) > e + 1e-12
+        cand[-2 * ex.p:] = True
+        hn, un = ex._qhull_facets(dict(data), E, slack, cand)
+        hc, uc = ex._qhull_facets_c(dict(data), E, e, c, E.shape[0])
+        assert np.array_equal(hn, hc) and np.array_equal(un, uc), r.active
+        n_hit += hc.size
+    assert n_hit >= 150 * (ex.p + 1)          # every region has at least p + 1 facets
+
+
+def test_kernel_lp_certificate():
+    mod = _ckernel.load()
+    # the cases of test_lp_certificate_is_not_loosened_by_far_rows, through the kernel
+    A = np.array([[1.0, 0], [-1, 0], [0, 1], [0, -1], [1, 1]])
+    bu = np.array([1.0, 1, 1, 1, 1e8])
+    bl = np.full(5, -1e30)
+    c = np.array([-1.0, 0.0])
+    lam = np.array([1.0, 0, 0, 0, 0])
+    with _lp.kernel_certificates(mod):
+        assert _lp._KERN is not None
+        ok, x = _lp._certify(c, A, bu, bl, np.array([1.0 + 3e-7, 0.3]), lam)
+        assert not ok or (A @ x - bu).max() <= 1e-10
+        ok, x = _lp._certify(c, A, bu, bl, np.array([1.0, 1.0 + 3e-7]), lam)
+        assert not ok
+        ok, x = _lp._certify(c, A, bu, bl, np.array([1.0, 0.3]), lam)
+        assert ok and np.array_equal(x, [1.0, 0.3])
+        # a violated lower bound of an equality row is caught by the kernel's quick test
+        Ae = np.vstack([A, [[0.0, 1.0]]])
+        bue = np.append(bu, 0.5)
+        ble = np.append(bl, 0.5)
+        ok, x = _lp._certify(c, Ae, bue, ble, np.array([1.0, 0.5 - 1e-6]), np.append(lam, 0.0))
+        assert not ok or abs(x[1] - 0.5) <= 1e-10
+        # NaN in the answer is never certified
+        ok, _ = _lp._certify(c, A, bu, bl, np.array([np.nan, 0.3]), lam)
+        assert not ok
+    assert _lp._KERN is None
+    # random Chebyshev LPs: kernel and numpy certify the same DAQP answers
+    rng = np.random.default_rng(4)
+    agree = 0
+    for _ in range(200):
+        p = int(rng.integers(2, 7))
+        E = rng.standard_normal((20, p))
+        E /= np.linalg.norm(E, axis=1, keepdims=True)
+        e = rng.uniform(0.1, 1.0, 20)
+        A = np.vstack([np.column_stack([E, np.ones(20)]), np.eye(p + 1)[-1:]])
+        b = np.append(e, 1.0)
+        rlp = _lp.RegionLP.from_matrix(A, b)
+        cc, sense, bll = rlp.c, rlp.sense, rlp.bl
+        import daqp
+        xs, _, flag, info = daqp.solve(None, cc, A, b, bll, sense, eta_prox=1e-12)
+        assert flag == 1
+        xs = xs + rng.choice([0.0, 1e-12, 1e-8], size=xs.size) * rng.standard_normal(xs.size)
+        ok_n, _ = _lp._certify(cc, A, b, bll, xs, info["lam"], sc=2.0)
+        with _lp.kernel_certificates(mod):
+            ok_c, _ = _lp._certify(cc, A, b, bll, xs, info["lam"], sc=2.0)
+        agree += ok_n == ok_c
+    assert agree == 200
+
+
+def test_kernel_switched_off_by_environment():
+    code = ("from empc.mpqp import _ckernel, solve; from empc.mpqp.problems import double_integrator; "
+            "print(_ckernel.load(), _ckernel.load_error()); print(len(solve(double_integrator(4)).regions))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env={**os.environ, "EMPC_MPQP_KERNEL": "0"}, check=True).stdout.split("\n")
+    assert out[0] == "None switched off by EMPC_MPQP_KERNEL=0"
+    assert out[1] == "33"
+
+
+def test_kernel_that_cannot_be_built_falls_back_to_numpy(tmp_path, monkeypatch):
+    bad = tmp_path / "broken.c"
+    bad.write_text("int empc_mpqp_region(void) { this is not C }\n")
+    monkeypatch.setattr(_ckernel, "SOURCE", bad)
+    monkeypatch.setattr(_ckernel, "_STATE", {"tried": False, "module": None, "error": None})
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    assert _ckernel.load() is None
+    assert "Error" in _ckernel.load_error()
+    sol = solve(double_integrator(4))
+    assert len(sol.regions) == 33 and sol.status == "complete"
+    assert not list((tmp_path / "cache" / "empc").glob("*.so"))       # nothing half-built left
