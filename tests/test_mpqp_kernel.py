@@ -188,3 +188,15 @@ def test_kernel_that_cannot_be_built_falls_back_to_numpy(tmp_path, monkeypatch):
     sol = solve(double_integrator(4))
     assert len(sol.regions) == 33 and sol.status == "complete"
     assert not list((tmp_path / "cache" / "empc").glob("*.so"))       # nothing half-built left
+
+
+def test_qhull_failure_falls_back_to_rays_and_lps(monkeypatch):
+    prob = random_mpqp(3, 8, 20, seed=0)
+    ref = {r.active for r in solve(prob).regions}
+
+    def flat(Q):
+        raise RuntimeError("QH6154 Qhull precision error: initial simplex is flat")
+    monkeypatch.setattr(_solver, "_convex_hull", flat)
+    sol = solve(prob)
+    assert {r.active for r in sol.regions} == ref
+    assert sol.stats["lps_daqp"] > 3 * len(ref)        # the facet LPs that the hull saved

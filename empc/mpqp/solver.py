@@ -448,15 +448,17 @@ class _Explorer:
         E, e, c = data["E"], data["e"], data["center"]
         p = self.p
         nrow = E.shape[0]
-        if self._kern is not None and 2 <= p <= self.qhull_max_p:
+        use_hull = 2 <= p <= self.qhull_max_p
+        if use_hull and self._kern is not None:
             res = self._qhull_facets_c(data, E, e, c, nrow)
             if res is not None:
                 return self._hull_facet_rows(data, E, e, nrow, *res)
+            use_hull = False                                # Qhull failed: rays and LPs
         slack = e - E.dot(c)
         # cheap filter: rows implied by the box
         cand = _sum(np.abs(E), axis=1) > e + 1e-12
         cand[-2 * p:] = True
-        if 2 <= p <= self.qhull_max_p:
+        if use_hull:
             res = self._qhull_facets(data, E, slack, cand)
             if res is not None:
                 return self._hull_facet_rows(data, E, e, nrow, *res)
@@ -606,7 +608,7 @@ class _Explorer:
         mark = np.empty(nc, dtype=np.intc)
         nh = lib.empc_mpqp_polar_classify(nc, p, fb(Q), fb(ci), simplices.shape[0], fb(simplices),
                                           eq.shape[0], fb(eq), fb(hit), fb(und), fb(nund), fb(mark))
-        return hit[:nh].astype(np.intp), und[:int(nund[0])].astype(np.intp)
+        return hit[:nh].astype(np.intp, copy=False), und[:int(nund[0])].astype(np.intp, copy=False)
 
     def region_vertices(self, data):
         """Vertices of a region from its polar hull (``None`` if not known).
