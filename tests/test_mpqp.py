@@ -362,7 +362,7 @@ def test_lp_certificate_is_not_loosened_by_far_rows():
     assert ok and np.array_equal(x, [1.0, 0.3])
 
 
-def test_unsolved_highs_lp_is_retried_not_taken_as_empty():
+def test_unsolved_highs_lp_is_retried_not_taken_as_empty(monkeypatch):
     # thesis nutrunner: the Chebyshev LP of the critical region of {8, 87} (rows in
     # normalised t, offsets up to 6) hits DAQP's iteration limit, and HiGHS at 1e-10
     # tolerances stopped without a status; the region (radius 1.68e-6) was taken as
@@ -370,7 +370,9 @@ def test_unsolved_highs_lp_is_retried_not_taken_as_empty():
     from empc.mpqp import lp as _lp
     from empc.mpqp.solver import _Explorer
     prob = nutrunner("thesis")
-    ex = _Explorer(prob, tuning={"c_kernel": False})       # the rows bit for bit as captured
+    # the LP as captured: the numpy rows bit for bit, DAQP at its default primal tolerance
+    monkeypatch.setattr(_lp, "DAQP_LP_PRIMAL_TOL", 1e-6)
+    ex = _Explorer(prob, tuning={"c_kernel": False})
     r0 = _lp.LPStats.highs_retries
     d = ex._region((8, 87))
     assert d is not None
@@ -379,8 +381,10 @@ def test_unsolved_highs_lp_is_retried_not_taken_as_empty():
     assert d["radius"] == pytest.approx(_true_chebyshev_radius(prob, orig), rel=1e-6)
     assert d["radius"] == pytest.approx(1.6775e-6, rel=1e-4)
     assert np.all(d["E"] @ d["center"] + d["radius"] <= d["e"] + 1e-8)
-    # the C kernel's rows (equal up to round-off) give the same region; there DAQP's
-    # answer passes the certificate, whose rows hold to 1e-10 (1 + |A_i|·|x|)
+    # the C kernel's rows (equal up to round-off) and DAQP's tolerance of the solver give
+    # the same region; there DAQP's answer passes the certificate, whose rows hold to
+    # 1e-10 (1 + |A_i|·|x|)
+    monkeypatch.undo()
     dk = _Explorer(prob)._region((8, 87))
     assert dk is not None and dk["radius"] == pytest.approx(d["radius"], abs=2e-10)
 

@@ -200,3 +200,45 @@ def test_qhull_failure_falls_back_to_rays_and_lps(monkeypatch):
     sol = solve(prob)
     assert {r.active for r in sol.regions} == ref
     assert sol.stats["lps_daqp"] > 3 * len(ref)        # the facet LPs that the hull saved
+
+
+def _same_points(X, Y, tol=1e-9):
+    """X and Y hold the same points (rows), in any order."""
+    if X.shape != Y.shape:
+        return False
+    d = np.abs(X[:, None, :] - Y[None, :, :]).max(axis=2)
+    return d.min(axis=1).max() <= tol and d.min(axis=0).max() <= tol
+
+
+def test_kernel_exchange_and_facet_vertices_match_numpy():
+    # chain of masses: most facets break LICQ, and the exchange settles them from the
+    # facet's vertices (region_vertices, facet_vertices, the ratio test, _covers)
+    prob = chain_of_masses(2, 1, N=3)
+    ex_n = _solver._Explorer(prob, tuning={"c_kernel": False})
+    ex_c = _solver._Explorer(prob)
+    idx = {int(i): j for j, i in enumerate(ex_n.kept)}
+    n_exchange = n_vertices = n_none = 0
+    for r in solve(prob).regions:
+        AS = tuple(sorted(idx[i] for i in r.active))
+        dn, dc = ex_n.region(AS), ex_c.region(AS)
+        fn, fc = ex_n.facets(dn), ex_c.facets(dc)
+        assert set(fn) == set(fc)
+        Vn, Vc = ex_n.region_vertices(dn), ex_c.region_vertices(dc)
+        assert (Vn is None) == (Vc is None)
+        if Vn is not None:
+            assert _same_points(Vn, Vc)
+        for j, (dup, _, _) in fn.items():
+            VFn, VFc = ex_n.facet_vertices(dn, j, dup), ex_c.facet_vertices(dc, j, dup)
+            assert (VFn is None) == (VFc is None), (AS, j)
+            if VFn is not None:
+                assert _same_points(VFn, VFc)
+                n_vertices += 1
+            i = int(dn["labels"][j])
+            if dup.size != 1 or i < 0 or i in AS:
+                continue
+            Bn = ex_n.exchange_neighbour(dn, j, i, dup)
+            Bc = ex_c.exchange_neighbour(dc, j, i, dup)
+            assert Bn == Bc, (AS, j, i)
+            n_exchange += Bn not in (None, "boundary")
+            n_none += Bn is None
+    assert n_exchange >= 50 and n_vertices >= 100 and n_none >= 1

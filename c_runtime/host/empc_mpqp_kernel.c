@@ -3,7 +3,8 @@
  * empc.mpqp.solver explores critical regions one at a time, and every region needs
  * the same small dense computations: its rows from the KKT system, the certificate
  * of its Chebyshev LP, the polar points of its rows for Qhull and the reading of
- * Qhull's answer.  In numpy each is a dozen calls of a few microseconds on arrays
+ * Qhull's answer, and at degenerate facets its vertices, the exchange's ratio test
+ * and the covering test.  In numpy each is a dozen calls of a few microseconds on arrays
  * of a few tens of rows, so the interpreter, not the arithmetic, set the solver's
  * speed.  These functions do the same maths in one call each.  The numpy path of
  * empc/mpqp/solver.py and empc/mpqp/lp.py is the reference: same formulas, same
@@ -239,4 +240,160 @@ int empc_mpqp_polar_classify(int nc, int p, const double *Q, const long *ci, int
     }
     *nund = nu;
     return nh;
+}
+
+/* Vertices of a region from its polar hull: a hull facet n.q + o = 0 (o < 0, unit n)
+ * is the vertex t = c - r n / o.  eq is nf x (p + 1) = [n o]; writes V (nf x p).
+ * Returns nf, or -1 if some o >= -1e-12 (the interior point is on a facet: unknown).
+ */
+int empc_mpqp_region_vertices(int nf, int p, const double *eq, const double *c, double r,
+                              double *V)
+{
+    int f, j;
+
+    for (f = 0; f < nf; f++)
+        if (!(eq[(long)f * (p + 1) + p] < -1e-12))
+            return -1;
+    for (f = 0; f < nf; f++) {
+        const double *ef = eq + (long)f * (p + 1);
+        for (j = 0; j < p; j++)
+            V[f * p + j] = c[j] + r * (-ef[j] / ef[p]);
+    }
+    return nf;
+}
+
+/* Vertices of the facet E_jf t = e_jf of a region: the region's vertices V (nv x p)
+ * with |E_jf.v - e_jf| <= 1e-8, copied to VF.  Returns their number, -1 if there are
+ * fewer than p (the facet's vertices are not all known), -2 if some row of the region
+ * is violated at one of them by more than 1e-7 (inaccurate vertices: not to be used).
+ */
+int empc_mpqp_facet_vertices(int nv, int p, const double *V, int m, int lda, const double *E,
+                             const double *e, int jf, double *VF)
+{
+    const double *nj = E + (long)jf * lda;
+    int v, i, j, n = 0;
+
+    for (v = 0; v < nv; v++) {
+        double s = 0.0;
+        for (j = 0; j < p; j++)
+            s += V[v * p + j] * nj[j];
+        if (fabs(s - e[jf]) <= 1e-8) {
+            for (j = 0; j < p; j++)
+                VF[n * p + j] = V[v * p + j];
+            n++;
+        }
+    }
+    if (n < p)
+        return -1;
+    for (i = 0; i < m; i++) {
+        const double *Ei = E + (long)i * lda;
+        for (v = 0; v < n; v++) {
+            double s = 0.0;
+            for (j = 0; j < p; j++)
+                s += Ei[j] * VF[v * p + j];
+            if (!(s - e[i] <= 1e-7))
+                return -2;
+        }
+    }
+    return n;
+}
+
+/* The exchange across the facet of a constraint i outside the active set a (k rows,
+ * Cholesky factor L of G_aa, column-major) when a + {i} breaks LICQ:
+ * alpha = G_aa^-1 G_ai; if 1 - G_ia alpha > 1e-10 the rows are independent (returns -1).
+ * Otherwise the candidates to leave are the k with alpha_k > 1e-9 max(max|alpha|, 1)
+ * (pos, returned count; 0: none, the facet is on the feasible set's boundary).  alpha
+ * (k) is written too.
+ */
+int empc_mpqp_exchange_alpha(int k, int mk, const double *L, const double *G, const long *a,
+                             long i, double *alpha, long *pos)
+{
+    double gd = 0.0, amax = 0.0, thr;
+    int q, r, n = 0;
+
+    for (q = 0; q < k; q++) {                 /* forward: L w = g */
+        double s = G[a[q] * mk + i];
+        for (r = 0; r < q; r++)
+            s -= L[r * k + q] * alpha[r];
+        alpha[q] = s / L[q * k + q];
+    }
+    for (q = k - 1; q >= 0; q--) {            /* backward: L^T alpha = w */
+        double s = alpha[q];
+        for (r = q + 1; r < k; r++)
+            s -= L[q * k + r] * alpha[r];
+        alpha[q] = s / L[q * k + q];
+    }
+    for (q = 0; q < k; q++)
+        gd += G[a[q] * mk + i] * alpha[q];
+    if (!(1.0 - gd <= 1e-10))                 /* G_ii = 1 (unit rows) */
+        return -1;
+    for (q = 0; q < k; q++)
+        if (fabs(alpha[q]) > amax)
+            amax = fabs(alpha[q]);
+    thr = 1e-9 * (amax > 1.0 ? amax : 1.0);
+    for (q = 0; q < k; q++)
+        if (alpha[q] > thr)
+            pos[n++] = q;
+    return n;
+}
+
+/* The ratio test of the exchange at every facet vertex: with Y (k x (p+1), the dual law
+ * -lambda_a(t) = Y [t; 1]) the row leaving at vertex v is the first q in pos minimising
+ * -(Y_q.[v; 1]) / alpha_q.  Returns the position in pos that wins at every vertex, or -1
+ * if the vertices disagree (the facet is split between several neighbours).
+ */
+int empc_mpqp_exchange_winner(int npos, const long *pos, const double *alpha, int p,
+                              const double *Y, int nvf, const double *VF)
+{
+    int v, q, j, w0 = -1;
+
+    for (v = 0; v < nvf; v++) {
+        int w = 0;
+        double best = INFINITY;
+        for (q = 0; q < npos; q++) {
+            const double *Yq = Y + pos[q] * (p + 1);
+            double s = 0.0, val;
+            for (j = 0; j < p; j++)
+                s += VF[v * p + j] * Yq[j];
+            s += Yq[p];
+            val = -(s / alpha[pos[q]]);
+            if (val < best) {
+                best = val;
+                w = q;
+            }
+        }
+        if (v == 0)
+            w0 = w;
+        else if (w != w0)
+            return -1;
+    }
+    return w0;
+}
+
+/* True (1) if the region {E t <= e} (m rows, leading dimension lda) has its centre c
+ * beyond the hyperplane nrm.t = off by more than tol and contains every facet vertex
+ * (VF, nvf x p) to 1e-7: by convexity it then contains the whole facet and a
+ * full-dimensional set just beyond it.
+ */
+int empc_mpqp_covers(int m, int p, int lda, const double *E, const double *e, const double *c,
+                     const double *nrm, double off, double tol, int nvf, const double *VF)
+{
+    double s = 0.0;
+    int i, v, j;
+
+    for (j = 0; j < p; j++)
+        s += nrm[j] * c[j];
+    if (!(s - off > tol))
+        return 0;
+    for (i = 0; i < m; i++) {
+        const double *Ei = E + (long)i * lda;
+        for (v = 0; v < nvf; v++) {
+            double d = 0.0;
+            for (j = 0; j < p; j++)
+                d += Ei[j] * VF[v * p + j];
+            if (!(d - e[i] <= 1e-7))
+                return 0;
+        }
+    }
+    return 1;
 }

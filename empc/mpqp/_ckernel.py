@@ -4,7 +4,9 @@ first use with cffi and the C compiler.
 Every region of the exploration needs the same small dense computations: its rows
 from the KKT system (:meth:`empc.mpqp.solver._Explorer._region`), the certificate of
 its Chebyshev LP (:func:`empc.mpqp.lp._certify`), its polar points for Qhull and the
-reading of Qhull's answer (:meth:`empc.mpqp.solver._Explorer._qhull_facets`).  In
+reading of Qhull's answer (:meth:`empc.mpqp.solver._Explorer._qhull_facets`), and at
+degenerate facets the region's and facet's vertices, the exchange's ratio test and
+the covering test (:meth:`empc.mpqp.solver._Explorer.exchange_neighbour`).  In
 numpy each is a dozen calls of a few microseconds on arrays of a few tens of rows,
 so the interpreter set their cost; the kernel does the same maths in one call each.
 It is host-side solver code, not part of the generated controller, and it is
@@ -45,6 +47,15 @@ int empc_mpqp_polar_points(int m, int p, int lda, void *E, void *e, void *c, dou
                            int nbox, void *slack, void *ci, void *Q);
 int empc_mpqp_polar_classify(int nc, int p, void *Q, void *ci, int ns, void *simplices,
                              int nf, void *eq, void *hit, void *und, void *nund, void *mark);
+int empc_mpqp_region_vertices(int nf, int p, void *eq, void *c, double r, void *V);
+int empc_mpqp_facet_vertices(int nv, int p, void *V, int m, int lda, void *E, void *e, int jf,
+                             void *VF);
+int empc_mpqp_exchange_alpha(int k, int mk, void *L, void *G, void *a, long i, void *alpha,
+                             void *pos);
+int empc_mpqp_exchange_winner(int npos, void *pos, void *alpha, int p, void *Y, int nvf,
+                              void *VF);
+int empc_mpqp_covers(int m, int p, int lda, void *E, void *e, void *c, void *nrm, double off,
+                     double tol, int nvf, void *VF);
 """
 
 _STATE = {"tried": False, "module": None, "error": None}

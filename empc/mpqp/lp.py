@@ -21,6 +21,11 @@ _INF = 1e30
 #: DAQP's proximal LP iterations are capped; a capped LP goes to HiGHS, which is
 #: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).
 DAQP_LP_ITER_LIMIT = 400
+#: DAQP's primal feasibility tolerance for the LPs.  Its default, 1e-6, lets it stop on
+#: points that violate rows by up to ~4e-7 (seen on the chain of masses); the certificate
+#: (rows to 1e-10) rejects those and HiGHS re-solves them at ~2 ms each.  At 1e-9 DAQP
+#: iterates on instead (chain N=5: HiGHS LPs 70 -> 21; nutrunner Hp=60: 57 -> 37).
+DAQP_LP_PRIMAL_TOL = 1e-9
 
 
 #: ``(empc_mpqp_lp_certify, ffi.from_buffer)`` of the C kernel while a solve that uses it
@@ -274,7 +279,8 @@ def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=Non
     LPStats.daqp += 1
     if bl is None:
         bl = np.full(bu.shape[0], -_INF)
-    x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12, iter_limit=DAQP_LP_ITER_LIMIT)
+    x, _, flag, info = daqp.solve(None, c, A, bu, bl, sense, eta_prox=1e-12, iter_limit=DAQP_LP_ITER_LIMIT,
+                                  primal_tol=DAQP_LP_PRIMAL_TOL)
     if flag == 1 or flag == 2:
         ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale, absA, sc)
         if not ok:

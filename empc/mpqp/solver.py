@@ -619,9 +619,19 @@ class _Explorer:
         V = data.get("vertices")
         if V is None:
             eq = data.get("hull_eq")
-            if eq is None or not np.all(eq[:, -1] < -1e-12):
+            if eq is None:
                 return None
-            V = data["center"] + data["radius"] * (-eq[:, :-1] / eq[:, -1:])
+            if self._kern is not None:
+                lib, fb = self._kern[0], self._kern[1]
+                eq = np.ascontiguousarray(eq)
+                V = np.empty((eq.shape[0], self.p))
+                if lib.empc_mpqp_region_vertices(eq.shape[0], self.p, fb(eq), fb(data["center"]),
+                                                 data["radius"], fb(V)) < 0:
+                    return None
+            else:
+                if not np.all(eq[:, -1] < -1e-12):
+                    return None
+                V = data["center"] + data["radius"] * (-eq[:, :-1] / eq[:, -1:])
             data["vertices"] = V
         return V
 
@@ -740,6 +750,12 @@ class _Explorer:
         if V is None:
             return None
         E, e = data["E"], data["e"]
+        if self._kern is not None:
+            lib, fb = self._kern[0], self._kern[1]
+            VF = np.empty_like(V)
+            n = lib.empc_mpqp_facet_vertices(V.shape[0], self.p, fb(V), E.shape[0], self.p + 1,
+                                             fb(data["rlp"].A), fb(e), int(j), fb(VF))
+            return VF[:n] if n >= 0 else None
         nrm, off = E[j], e[j]
         onH = np.abs(V.dot(nrm) - off) <= 1e-8
         if np.count_nonzero(onH) < self.p:
@@ -778,13 +794,25 @@ class _Explorer:
         AS = data["AS"]
         if Lc is None or i < 0 or i in AS:
             return None
-        a = np.array(AS, dtype=np.intp)
-        g = self.G[a, i]
-        alpha, info = _dpotrs(Lc, g, lower=1)
-        if info != 0 or 1.0 - g.dot(alpha) > 1e-10:     # G_ii = 1 (unit rows): 𝒜 ∪ {i} is independent
-            return None
-        amax = _max(np.abs(alpha))
-        pos = (alpha > 1e-9 * max(amax, 1.0)).nonzero()[0]
+        kern = self._kern
+        if kern is not None:
+            lib, fb = kern[0], kern[1]
+            k = len(AS)
+            a = np.array(AS, dtype=_CLONG)
+            alpha = np.empty(k)
+            pos = np.empty(k, dtype=_CLONG)
+            npos = lib.empc_mpqp_exchange_alpha(k, self.mk, fb(Lc.T), kern[2], fb(a), int(i), fb(alpha), fb(pos))
+            if npos < 0:
+                return None                     # 𝒜 ∪ {i} is independent
+            pos = pos[:npos]
+        else:
+            a = np.array(AS, dtype=np.intp)
+            g = self.G[a, i]
+            alpha, info = _dpotrs(Lc, g, lower=1)
+            if info != 0 or 1.0 - g.dot(alpha) > 1e-10:     # G_ii = 1 (unit rows): 𝒜 ∪ {i} is independent
+                return None
+            amax = _max(np.abs(alpha))
+            pos = (alpha > 1e-9 * max(amax, 1.0)).nonzero()[0]
         nrm, off = data["E"][j], data["e"][j]
         if pos.size == 0:
             return "boundary" if (self.tune["boundary_lp"] and self.on_feasible_boundary(nrm, off)) else None
@@ -794,14 +822,20 @@ class _Explorer:
         # the ratio test at every facet vertex; the set of t where one k wins is convex
         # (λ_𝒜(t) = −Y [t; 1] is affine), so if every vertex picks the same k the whole
         # facet does
-        Yp = data["Y"][pos]
-        lam = VF.dot(Yp[:, :self.p].T)
-        lam += Yp[:, self.p]
-        lam /= alpha[pos]
-        win = (-lam).argmin(axis=1)
-        if _min(win) != _max(win):
-            return None                     # the facet is split between several neighbours
-        B = _toggle(_toggle(AS, int(a[pos[win[0]]])), i)
+        if kern is not None:
+            w = lib.empc_mpqp_exchange_winner(pos.size, fb(pos), fb(alpha), self.p, fb(data["Y"]), VF.shape[0], fb(VF))
+            if w < 0:
+                return None                 # the facet is split between several neighbours
+        else:
+            Yp = data["Y"][pos]
+            lam = VF.dot(Yp[:, :self.p].T)
+            lam += Yp[:, self.p]
+            lam /= alpha[pos]
+            win = (-lam).argmin(axis=1)
+            if _min(win) != _max(win):
+                return None                 # the facet is split between several neighbours
+            w = win[0]
+        B = _toggle(_toggle(AS, int(a[pos[w]])), i)
         d2 = self.region(B)
         if d2 is not None and self._covers(d2, nrm, off, VF.T):
             self.n_exchange += 1
@@ -812,6 +846,14 @@ class _Explorer:
         """True if region ``d2`` lies beyond the hyperplane ``nrm·t = off`` (its centre) and
         contains every facet vertex (columns of ``VFT``) to 1e-7: by convexity it then
         contains the whole facet and a full-dimensional set just beyond it."""
+        if self._kern is not None:
+            lib, fb = self._kern[0], self._kern[1]
+            VF = VFT.T
+            if not VF.flags.c_contiguous:
+                VF = np.ascontiguousarray(VF)
+            nrm = np.ascontiguousarray(nrm)
+            return bool(lib.empc_mpqp_covers(d2["E"].shape[0], self.p, self.p + 1, fb(d2["rlp"].A), fb(d2["e"]),
+                                             fb(d2["center"]), fb(nrm), float(off), self.tol_in, VF.shape[0], fb(VF)))
         if nrm.dot(d2["center"]) - off <= self.tol_in:
             return False
         X = d2["E"].dot(VFT)
