@@ -334,7 +334,8 @@ def stretch_section(rows, args):
                    f"({'complete' if e['status'] == 'complete' else 'partial: ' + str(st.get('queued')) + ' optimal active sets still queued'}); "
                    f"{st.get('lps_daqp')} DAQP LPs, {st.get('lps_highs')} HiGHS LPs, "
                    f"{st.get('degenerate_facets')} degenerate facets resolved geometrically, "
-                   f"{st.get('unresolved_facets')} facet pieces left unresolved.")
+                   f"{st.get('unresolved_facets')} facet pieces left unresolved, "
+                   f"{st.get('thin_facet_pieces')} next to regions thinner than min_radius.")
         out.append(f"  Verification ({r.n_samples} samples in the feasible bounding box): max rel. error "
                    f"{r.max_rel_error:.1e}, uncovered {r.n_uncovered} / {r.n_feasible} feasible samples"
                    f"{' (expected for a partial partition)' if e['status'] != 'complete' else ''}, "

@@ -428,6 +428,36 @@ def test_neighbour_across_thin_facet_pieces(c, nrm, warm, off, r):
     assert ex.qp_active_set(d2["center"]) == S                    # and is S's critical region
 
 
+def test_facet_piece_next_to_a_region_below_min_radius_is_thin_not_unresolved():
+    # captured from a thesis solve: region {0, 4, 119} (radius 1.07e-8) has a facet piece
+    # (radius 9.0e-9) beyond which the QP gives {0, 4, 119, 120}, whose region is real but
+    # of radius 9.0e-9 < min_radius = 1e-8, so the exploration drops it.  That piece is
+    # counted as "thin" (a sliver of the partition thinner than min_radius), not as an
+    # unresolved piece (a possible gap of unknown size)
+    from empc.mpqp.solver import _Explorer
+    prob = nutrunner("thesis")
+    ex = _Explorer(prob)
+    AS, j = (0, 4, 119), 117
+    data = ex.region(AS)
+    assert data is not None and data["radius"] == pytest.approx(1.067e-8, rel=1e-2)
+    fac = ex.facets(data)
+    dup, fc, fr = fac[j]
+    if fc is None:
+        fc, fr = ex.facet_ball(data, j, dup)
+    nrm, off = data["E"][j], data["e"][j]
+    assert ex.neighbour_at(fc, fr, nrm, AS, off) == "thin"
+    beyond = (0, 4, 119, 120)
+    assert ex.region(beyond) is None
+    assert ex._thin_region_contains(beyond, fc, fc + 1e-8 * nrm)
+    found = ex.cover_facet(data, j, dup, fc, fr)
+    assert found == [] and ex.n_thin == 1 and ex.n_unresolved == 0
+    # with min_radius below that region's radius it is kept, and the piece is covered by it
+    ex2 = _Explorer(prob, min_radius=5e-9)
+    res = ex2.neighbour_at(fc, fr, nrm, AS, off)
+    assert isinstance(res, tuple) and res[0] == beyond
+    assert res[1]["radius"] == pytest.approx(9.0e-9, rel=1e-2)
+
+
 # ------------------------------------------------------------------- errors
 def test_semidefinite_H_error_and_regularisation():
     H = np.array([[1.0, 0.0], [0.0, 0.0]])

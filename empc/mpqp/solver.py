@@ -218,6 +218,8 @@ class _Explorer:
         self.cache_order = deque()
         self.n_fallback = 0
         self.n_unresolved = 0
+        #: facet pieces whose neighbour is a region thinner than ``min_radius`` (dropped)
+        self.n_thin = 0
         self.n_qp = 0
         self.n_boundary_lp = 0
         self._bnd_A = None
@@ -957,10 +959,13 @@ class _Explorer:
         of the chain of masses N = 10), its law holds there and its region contains the
         points to 1e-7, so the piece is covered.  The smaller steps never accept it: that
         close to the facet the containment test would pass for any QP answer of ``warm``.
+        If nothing is accepted but a QP answer's region is full-dimensional, thinner than
+        ``min_radius`` and contains its two points, the result is ``"thin"``.
         """
         infeasible = 0
         tries = 0
         asked = False
+        rejected = []                 # (S, t_on, t_out) whose S gave no region
         p = self.p
         TE, Te = self.TE, self.Te
         for sc, floor, small in _NEIGHBOUR_STEPS:
@@ -993,11 +998,31 @@ class _Explorer:
                     continue
                 d2 = self.region(S)
                 if d2 is None:
+                    if len(rejected) < 4 and S not in (x[0] for x in rejected):
+                        rejected.append((S, t_on, t_out))
                     continue
                 E2, e2 = d2["E"], d2["e"]
                 if _max(E2.dot(t_out) - e2) <= 1e-7 and _max(E2.dot(t_on) - e2) <= 1e-7:
                     return S, d2
+        for S, t_on, t_out in rejected:
+            if self._thin_region_contains(S, t_on, t_out):
+                return "thin"
         return None
+
+    def _thin_region_contains(self, S, t_on, t_out):
+        """True if the critical region of S is full-dimensional but thinner than
+        ``min_radius`` (so :meth:`region` drops it) and contains both points to 1e-7:
+        the facet piece then borders a region the exploration leaves out by design."""
+        mr = self.min_radius
+        self.min_radius = 0.0
+        try:
+            d = self._region(S)                 # not cached: the cache keeps the verdict "no region"
+        finally:
+            self.min_radius = mr
+        if d is None or not (0.0 < d["radius"] < mr):
+            return False
+        E, e = d["E"], d["e"]
+        return bool(_max(E.dot(t_out) - e) <= 1e-7 and _max(E.dot(t_on) - e) <= 1e-7)
 
     def cover_facet(self, data, j, dup, fc, fr):
         """Neighbours covering the facet j of region data (degenerate case)."""
@@ -1027,6 +1052,11 @@ class _Explorer:
             res = self.neighbour_at(c, r, nrm, data["AS"], off)
             if res == "infeasible":
                 # the facet lies on the boundary of the feasible parameter set
+                continue
+            if res == "thin":
+                # beyond lies a region thinner than min_radius, left out by design (a
+                # sliver of the partition of that width is not covered)
+                self.n_thin += 1
                 continue
             if res is None:
                 self.n_unresolved += 1
@@ -1235,7 +1265,8 @@ def _worker_init(prob, regularize, min_radius, seed, tuning, deadline, stop):
 def _worker_expand(batch):
     """Expand a batch; on the deadline return what was done and the unexpanded rest."""
     ex = _WORKER
-    l0, h0, f0, u0, x0 = _lp.LPStats.daqp, _lp.LPStats.highs, ex.n_fallback, ex.n_unresolved, ex.n_exchange
+    l0, h0, f0, u0, x0, t0 = (_lp.LPStats.daqp, _lp.LPStats.highs, ex.n_fallback, ex.n_unresolved, ex.n_exchange,
+                              ex.n_thin)
     out = []
     rest = []
     for i, AS in enumerate(batch):
@@ -1245,7 +1276,7 @@ def _worker_expand(batch):
             rest = list(batch[i:])
             break
     return out, rest, (_lp.LPStats.daqp - l0, _lp.LPStats.highs - h0, ex.n_fallback - f0,
-                       ex.n_unresolved - u0, ex.n_exchange - x0)
+                       ex.n_unresolved - u0, ex.n_exchange - x0, ex.n_thin - t0)
 
 
 def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | None = None,
@@ -1338,7 +1369,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(desc=f"mpQP {prob.name or ''}".strip(), unit=" regions")
-    extra = [0, 0, 0, 0, 0]
+    extra = [0, 0, 0, 0, 0, 0]
 
     def budget_hit():
         if max_regions is not None and len(records) >= max_regions:
@@ -1372,7 +1403,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
                 status = "time_limit"
                 break
             absorb(rec, nbs)
-        extra = [0, 0, ex.n_fallback, ex.n_unresolved, ex.n_exchange]
+        extra = [0, 0, ex.n_fallback, ex.n_unresolved, ex.n_exchange, ex.n_thin]
     elif queue:
         import concurrent.futures as cf
         import multiprocessing as mp
@@ -1397,7 +1428,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
                 done, pending = cf.wait(pending, timeout=wait, return_when=cf.FIRST_COMPLETED)
                 for fu in done:
                     out, rest, cnt = fu.result()
-                    for i in range(5):
+                    for i in range(6):
                         extra[i] += cnt[i]
                     for rec, nbs in out:
                         absorb(rec, nbs)
@@ -1419,7 +1450,7 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
     elapsed = time.perf_counter() - t_start
     stats = dict(seconds=elapsed, regions=len(regions), queued=len(queue),
                  lps_daqp=_lp.LPStats.daqp - lp0[0] + extra[0], lps_highs=_lp.LPStats.highs - lp0[1] + extra[1],
-                 qp_solves=ex.n_qp, qp_ipm_fallbacks=getattr(ex, "n_ipm", 0), degenerate_facets=extra[2], unresolved_facets=extra[3], exchange_facets=extra[4],
+                 qp_solves=ex.n_qp, qp_ipm_fallbacks=getattr(ex, "n_ipm", 0), degenerate_facets=extra[2], unresolved_facets=extra[3], exchange_facets=extra[4], thin_facet_pieces=extra[5],
                  zero_rows=ex.n_zero_rows, duplicate_rows=ex.n_duplicate_rows, workers=int(workers))
     if status != "complete":
         limit = (f"time limit {time_limit:g} s, stopped after {elapsed:.1f} s" if status == "time_limit"
