@@ -192,7 +192,8 @@ def main():
     ap.add_argument("--no-ppopt", action="store_true", help="run empc only")
     ap.add_argument("--all-algos", action="store_true",
                     help="give every PPOPT algorithm the full timeout, even after a faster one finished")
-    ap.add_argument("--only", default="", help="substring filter on problem names")
+    ap.add_argument("--only", default="", help="substring filter on problem names; several joined by '|' "
+                                               "select every problem matching one of them")
     ap.add_argument("--n-verify", type=int, default=10_000)
     ap.add_argument("--repeats", type=int, default=3, help="empc solves per problem before PPOPT (and repeats - 1 after it; the median CPU time of all is reported)")
     ap.add_argument("--stretch-time", type=float, default=1800.0)
@@ -212,7 +213,8 @@ def main():
     if args.stretch_only:
         probs = [p for p in probs if "thesis" in p[0]]
     if args.only:
-        probs = [p for p in probs if args.only in p[0]]
+        alts = [a for a in args.only.split("|") if a]
+        probs = [p for p in probs if any(a in p[0] for a in alts)]
     # warm-up: first-call costs (imports, HiGHS/Qhull/Clarabel initialisation) out of the timings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
