@@ -343,8 +343,14 @@ def test_thin_regions_are_real_and_do_not_overlap():
     assert rep.n_overlap_conflicts == 0 and rep.n_uncovered == 0 and rep.max_rel_error <= 1e-6, rep
 
 
-def test_lp_certificate_is_not_loosened_by_far_rows():
-    from empc.mpqp import lp as _lp
+@pytest.mark.parametrize("kernel", [False, True], ids=["numpy", "C kernel"])
+def test_lp_certificate_is_not_loosened_by_far_rows(kernel):
+    from empc.mpqp import lp as _lp, _ckernel
+    with _lp.kernel_certificates(_ckernel.load() if kernel else None):
+        _far_row_cases(_lp)
+
+
+def _far_row_cases(_lp):
     # max x1 s.t. x1 <= 1, -x1 <= 1, x2 <= 1, -x2 <= 1 and a far row x1 + x2 <= 1e8;
     # a point that violates x1 <= 1 by 3e-7 (with exact multipliers) must not be accepted as
     # it is: either rejected or polished onto its active rows

@@ -121,7 +121,6 @@ def test_kernel_polar_facets_match_numpy(name):
 
 def test_kernel_lp_certificate():
     mod = _ckernel.load()
-    # the cases of test_lp_certificate_is_not_loosened_by_far_rows, through the kernel
     A = np.array([[1.0, 0], [-1, 0], [0, 1], [0, -1], [1, 1]])
     bu = np.array([1.0, 1, 1, 1, 1e8])
     bl = np.full(5, -1e30)
@@ -129,12 +128,7 @@ def test_kernel_lp_certificate():
     lam = np.array([1.0, 0, 0, 0, 0])
     with _lp.kernel_certificates(mod):
         assert _lp._KERN is not None
-        ok, x = _lp._certify(c, A, bu, bl, np.array([1.0 + 3e-7, 0.3]), lam)
-        assert not ok or (A @ x - bu).max() <= 1e-10
-        ok, x = _lp._certify(c, A, bu, bl, np.array([1.0, 1.0 + 3e-7]), lam)
-        assert not ok
-        ok, x = _lp._certify(c, A, bu, bl, np.array([1.0, 0.3]), lam)
-        assert ok and np.array_equal(x, [1.0, 0.3])
+        # (the far-row cases run through the kernel in test_mpqp.py)
         # a violated lower bound of an equality row is caught by the kernel's quick test
         Ae = np.vstack([A, [[0.0, 1.0]]])
         bue = np.append(bu, 0.5)

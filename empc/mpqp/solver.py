@@ -394,13 +394,17 @@ class _Explorer:
         np.divide(g, nh, out=bu[:nl])
         bu[nl:m] = self.Te
         bu[m] = 1.0
-        E = A[:m, :p]
-        e = bu[:m].copy()
+        return self._region_lp(AS, Y, A, bu, m, labels, Lc)
+
+    def _region_lp(self, AS, Y, A, bu, m, labels, Lc):
+        """Region data from its Chebyshev LP matrix ``A = [E 1; 0 1]`` (m + 1 rows) and
+        bounds ``bu``, or ``None`` if its radius is below ``min_radius``."""
         rlp = _lp.RegionLP.from_matrix(A, bu)
         center, r = rlp.center()
         if r < self.min_radius:
             return None
-        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r, rlp=rlp, L=Lc)
+        return dict(AS=AS, Y=Y, E=A[:m, :self.p], e=bu[:m].copy(), labels=labels, center=center, radius=r,
+                    rlp=rlp, L=Lc)
 
     def _region_c(self, AS, k):
         """:meth:`_region` with the rows computed by the C kernel
@@ -430,13 +434,7 @@ class _Explorer:
         Lc = Lt.T if k else None
         if k == 0:
             Y = self._Y0
-        E = A[:m, :p]
-        e = bu[:m].copy()
-        rlp = _lp.RegionLP.from_matrix(A, bu)
-        center, r = rlp.center()
-        if r < self.min_radius:
-            return None
-        return dict(AS=AS, Y=Y, E=E, e=e, labels=labels, center=center, radius=r, rlp=rlp, L=Lc)
+        return self._region_lp(AS, Y, A, bu, m, labels, Lc)
 
     def is_full(self, AS):
         return self.region(AS) is not None
