@@ -9,19 +9,16 @@ that drives the Python baselines drives the compiled C, with the sensor's delay 
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import tempfile
-import uuid
 from pathlib import Path
 
 import numpy as np
 
+from .runtime import CTL_MAX_X, STATUS_BAD_ARG
 from .sim import Sample
+from .toolchain import STRICT_FLAGS, find_compiler, load_cffi
 
 __all__ = ["CController", "build_c_controller", "STRICT_FLAGS"]
-
-STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror")
 
 
 class CController:
@@ -43,7 +40,7 @@ class CController:
 
     def reset(self) -> None:
         st = self._init(self._state)
-        if st & (1 << 4):
+        if st & STATUS_BAD_ARG:
             raise RuntimeError(f"{self.name}_init returned status {st:#x} (bad argument)")
         self.phase, self.law_index, self.status = self._state.ctl.phase, 0xFFFF, 0
 
@@ -59,9 +56,9 @@ class CController:
 
     @property
     def xhat(self) -> np.ndarray:
-        # the estimate is the head of the law's parameter (EMPC_CTL_MAX_X = 32 entries; the
-        # current phase's n_x of them are the estimate)
-        return np.array(self.ffi.unpack(self._state.ctl.theta, 32), dtype=float)
+        # the estimate is the head of the law's parameter (EMPC_CTL_MAX_THETA entries, the first
+        # EMPC_CTL_MAX_X of which hold the estimate: the current phase's n_x of them)
+        return np.array(self.ffi.unpack(self._state.ctl.theta, CTL_MAX_X), dtype=float)
 
     def info(self) -> dict[str, float]:
         return {"phase": float(self.phase), "status": float(self.status), "law": float(self.law_index)}
@@ -90,28 +87,11 @@ def build_c_controller(out_dir: str | os.PathLike, cdef: str, name: str, ny: int
     workdir : path, optional
         Where the module is built (default: a new temporary folder).
     """
-    import cffi
-
-    from .observer.cbuild import compile_strict, find_compiler
-
     find_compiler()
     out_dir = Path(out_dir)
-    sources = sorted(str(p) for p in out_dir.glob("*.c"))
+    sources = sorted(out_dir.glob("*.c"))
     if not sources:
         raise ValueError(f"out_dir: no C sources in {str(out_dir)!r}")
-    compile_strict([Path(s) for s in sources], out_dir)
-    tag = uuid.uuid4().hex[:12]
-    root = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="empc_cosim_"))
-    build_dir = root / f"ctl_{tag}"
-    build_dir.mkdir(parents=True)
-    ffi = cffi.FFI()
-    ffi.cdef(cdef)
-    modname = f"_empc_ctl_{name}_{tag}"
-    ffi.set_source(modname, f'#include "{name}.h"\n', sources=sources, include_dirs=[str(out_dir)],
-                   extra_compile_args=["-std=c99", *extra_compile_args, "-fno-wrapv",
-                                       "-fsanitize=undefined", "-fsanitize-undefined-trap-on-error"])
-    path = ffi.compile(tmpdir=str(build_dir), verbose=False)
-    spec = importlib.util.spec_from_file_location(modname, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_cffi(cdef, f'#include "{name}.h"\n', sources, [out_dir], workdir,
+                    prefix=f"_empc_ctl_{name}", extra_compile_args=extra_compile_args, sanitize=True)
     return CController(name, mod.ffi, mod.lib, ny, nu, out_dir, tuple(phases))

@@ -1,9 +1,7 @@
 """`empc build` on the shipped nutrunner config: explicit laws per phase checked three ways,
 the generated folder reproduced byte for byte, the compiled controller in closed loop."""
 
-import importlib.util
 import json
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +13,8 @@ from empc.codegen.law import law_cdef
 from empc.config import load_config, parse_config
 from empc.metrics import nutrunner_metrics
 from empc.models import nutrunner as nr
+from empc.runtime import STATUS_CLAMPED, STATUS_FALLBACK, TYPES_CDEF
+from empc.toolchain import load_cffi
 from empc.mpc import solve_condensed, solve_direct
 from empc.sim import simulate
 
@@ -31,24 +31,14 @@ def built(tmp_path_factory):
 
 def _compile_laws(cfg, res, tmp, fmt="f32", fixed=None):
     """The generated law functions of every phase, compiled from the build folder."""
-    import cffi
-    ffi = cffi.FFI()
     decl = []
     for k, (d, t) in enumerate(zip(res.designs, res.trees)):
         text = law_cdef(t, f"{cfg.name}_{d.spec.name}", formats=(fmt,),
                         fixed=None if fixed is None else fixed[k])
         decl.extend(l for l in text.splitlines() if l.startswith("empc_status_t"))
-    ffi.cdef("typedef float float32_t; typedef int32_t q31_t; typedef uint32_t empc_status_t;\n" + "\n".join(decl))
-    mod = f"_empc_test_laws_{uuid.uuid4().hex[:10]}"
     incl = "".join(f'#include "{cfg.name}_{d.spec.name}_law.h"\n' for d in res.designs)
-    sources = [str(p) for p in sorted(res.out_dir.glob("*.c"))]
-    ffi.set_source(mod, incl, sources=sources, include_dirs=[str(res.out_dir)],
-                   extra_compile_args=["-std=c99", "-O2", "-fno-wrapv", "-fsanitize=undefined",
-                                       "-fsanitize-undefined-trap-on-error"])
-    path = ffi.compile(tmpdir=str(tmp))
-    spec = importlib.util.spec_from_file_location(mod, path)
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
+    m = load_cffi(TYPES_CDEF + "\n".join(decl), incl, sorted(res.out_dir.glob("*.c")), [res.out_dir],
+                  tmp, prefix="_empc_test_laws", strict=False)
     return m.ffi, m.lib
 
 
@@ -144,7 +134,7 @@ def test_three_way_per_phase(built, c_laws, phase):
         u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", pts, tree.n_u)
         assert np.abs(u_py - u_qp).max() <= 1e-6 * scale, name
         assert np.abs(u_c - u_py).max() <= 1e-4 * scale, name
-        assert not (st_c & (1 << 6)).any(), f"{name}: C fell back at a feasible point"
+        assert not (st_c & STATUS_FALLBACK).any(), f"{name}: C fell back at a feasible point"
     # the same QP in cvxpy + Clarabel (an independent interior-point solver) on 1000 points
     cvx = _CvxQP(d.cmpc)
     u_cvx = np.array([np.clip(cvx.first_move(t), u_lo, u_hi) for t in inside[:1000]])
@@ -213,7 +203,7 @@ def test_compiled_controller_closes_the_loop(built, tmp_path):
         assert m["min_torque_Nm"] > m["loosening_bound_Nm"] + 1.0 and not m["loosened"]
         assert m["tto_s"] < 0.32 and m["operator_energy_J"] < 0.5
         st = tr.info["status"].astype(int)
-        assert not (st & ((1 << 5) | (1 << 6))).any()  # never clamped, never a fallback
+        assert not (st & (STATUS_CLAMPED | STATUS_FALLBACK)).any()  # never clamped, never a fallback
     assert np.mean(finals) == pytest.approx(50.0, abs=0.1) and np.std(finals) < 0.05
 
 

@@ -7,38 +7,23 @@ the exact definition computed in float64: q = round_half_away(theta * 2^k) satur
 
 from __future__ import annotations
 
-import importlib.util
-import uuid
-
 import numpy as np
 
 from empc.codegen.render import RUNTIME_DIR
-from empc.observer.cbuild import compile_strict
+from empc.runtime import STATUS_FALLBACK, STATUS_MEAS_NAN, runtime_cdef
+from empc.toolchain import load_cffi
 
 _FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_supervisor.h", "empc_supervisor.c",
           "empc_controller.h", "empc_controller.c")
 
 
 def _lib(tmp_path):
-    import cffi
     for n in _FILES:
         (tmp_path / n).write_text((RUNTIME_DIR / n).read_text())
     srcs = [tmp_path / n for n in _FILES if n.endswith(".c")]
-    compile_strict(srcs, tmp_path)
-    ffi = cffi.FFI()
-    ffi.cdef("typedef float float32_t; typedef int32_t q31_t; typedef uint32_t empc_status_t;\n"
-             "empc_status_t empc_ctl_theta_q31(uint8_t p, const float32_t *theta_scale, const float32_t *theta,"
-             " q31_t *tq, uint8_t nu, float32_t *u, uint16_t *law_index);\n"
-             "void empc_ctl_u_f32(uint8_t nu, const float32_t *u_unscale, const q31_t *uq, float32_t *u);\n")
-    mod = f"_empc_ctl_rt_{uuid.uuid4().hex[:12]}"
-    ffi.set_source(mod, '#include "empc_controller.h"\n', sources=[str(s) for s in srcs],
-                   include_dirs=[str(tmp_path)],
-                   extra_compile_args=["-std=c99", "-O2", "-fno-wrapv", "-fsanitize=undefined",
-                                       "-fsanitize-undefined-trap-on-error"])
-    spec = importlib.util.spec_from_file_location(mod, ffi.compile(tmpdir=str(tmp_path / "b")))
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
-    return m
+    return load_cffi(runtime_cdef(functions=("empc_ctl_theta_q31", "empc_ctl_u_f32")),
+                     '#include "empc_controller.h"\n', srcs, [tmp_path], tmp_path / "b",
+                     prefix="_empc_ctl_rt")
 
 
 def _reference(theta: np.ndarray, k: int) -> np.ndarray:
@@ -79,7 +64,7 @@ def test_non_finite_parameter_gives_zero_output_and_no_law(tmp_path):
         li = ffi.new("uint16_t[1]", [3])
         st = m.lib.empc_ctl_theta_q31(2, ffi.new("float32_t[2]", [1.0, 1.0]),
                                       ffi.new("float32_t[2]", [0.25, bad]), tq, 2, u, li)
-        assert st == (1 << 6) | (1 << 1)  # EMPC_STATUS_FALLBACK | EMPC_STATUS_MEAS_NAN
+        assert st == STATUS_FALLBACK | STATUS_MEAS_NAN
         assert list(u) == [0.0, 0.0] and li[0] == 0xFFFF
 
 

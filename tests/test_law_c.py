@@ -24,7 +24,8 @@ from empc.explicit.sampling import facet_samples, region_samples
 from empc.mpc import Bound, Input, Interval, MPCSpec, Track, condense, solve_condensed, solve_direct
 from empc.mpqp import solve, verify
 from empc.mpqp.problems import double_integrator
-from empc.observer.cbuild import CompilerNotFound, STRICT_FLAGS
+from empc.runtime import STATUS_BAD_ARG
+from empc.toolchain import M4_FLAGS, STRICT_FLAGS, CompilerNotFound, find_arm_toolchain, find_compiler, load_cffi
 
 
 
@@ -293,7 +294,6 @@ def test_cdef_is_plain_and_matches_the_header(mpc):
 def test_generated_sources_compile_strictly(mpc):
     import subprocess
 
-    from empc.observer.cbuild import find_compiler
     cc = find_compiler()
     out = mpc.c.out_dir
     for opt in ("-O0", "-O2", "-Os"):
@@ -354,19 +354,18 @@ def test_missing_compiler_is_an_error_not_a_pass(mpc, tmp_path, monkeypatch):
 
 
 def test_generated_sources_cross_compile_for_cortex_m4f(mpc, tmp_path):
-    import shutil
     import subprocess
-    cc = shutil.which("arm-none-eabi-gcc")
-    if cc is None:  # a test that needs a compiler fails without one
-        pytest.fail("arm-none-eabi-gcc not found (apt-get install gcc-arm-none-eabi)")
+    try:
+        arm = find_arm_toolchain()
+    except CompilerNotFound as exc:  # a test that needs a compiler fails without one
+        pytest.fail(str(exc))
     out = mpc.c.out_dir
     for src in sorted(out.glob("*.c")):
         obj = tmp_path / (src.stem + ".o")
-        r = subprocess.run([cc, *STRICT_FLAGS, "-Os", "-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard",
-                            "-mfpu=fpv4-sp-d16", "-I", str(out), "-c", str(src), "-o", str(obj)],
+        r = subprocess.run([arm.gcc, *STRICT_FLAGS, "-Os", *M4_FLAGS, "-I", str(out), "-c", str(src), "-o", str(obj)],
                            capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
-        nm = subprocess.run([shutil.which("arm-none-eabi-nm") or "arm-none-eabi-nm", str(obj)],
+        nm = subprocess.run([arm.nm, str(obj)],
                             capture_output=True, text=True)
         assert nm.returncode == 0, nm.stderr
         # no writable data (tables in flash), no heap, no stdio
@@ -425,30 +424,18 @@ empc_status_t run_q31(int which, int32_t x, int32_t *u, uint16_t *law_index)
 
 
 def test_inconsistent_tables_give_the_safe_output_not_a_crash(tmp_path):
-    import importlib.util
-    import uuid
-
-    import cffi
-
-    from empc.observer.cbuild import compile_strict
     src = tmp_path / "broken.c"
     src.write_text(_BROKEN_C)
     for n in ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "empc_law.c"):
         (tmp_path / n).write_text((RUNTIME_DIR / n).read_text())
-    compile_strict([src, tmp_path / "empc_law.c"], tmp_path)
-    ffi = cffi.FFI()
-    ffi.cdef("typedef uint32_t empc_status_t;\n"
-             "empc_status_t run_f32(int which, float x, float *u, uint16_t *law_index);\n"
-             "empc_status_t run_q31(int which, int32_t x, int32_t *u, uint16_t *law_index);\n")
-    mod = f"_empc_law_broken_{uuid.uuid4().hex[:12]}"
-    ffi.set_source(mod, '#include "empc_law.h"\n' + _BROKEN_C.split('#include "empc_law.h"', 1)[1],
-                   sources=[str(tmp_path / "empc_law.c"), str(tmp_path / "empc_fixed.c")],
-                   include_dirs=[str(tmp_path)],
-                   extra_compile_args=["-std=c99", "-fno-wrapv", "-fsanitize=undefined",
-                                       "-fsanitize-undefined-trap-on-error"])
-    spec = importlib.util.spec_from_file_location(mod, ffi.compile(tmpdir=str(tmp_path / "b")))
-    m = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(m)
+    from empc.toolchain import compile_strict
+    compile_strict([src], tmp_path)
+    m = load_cffi("typedef uint32_t empc_status_t;\n"
+                  "empc_status_t run_f32(int which, float x, float *u, uint16_t *law_index);\n"
+                  "empc_status_t run_q31(int which, int32_t x, int32_t *u, uint16_t *law_index);\n",
+                  '#include "empc_law.h"\n' + _BROKEN_C.split('#include "empc_law.h"', 1)[1],
+                  [tmp_path / "empc_law.c", tmp_path / "empc_fixed.c"], [tmp_path], tmp_path / "b",
+                  prefix="_empc_law_broken", extra_compile_args=())
     u = m.ffi.new("float *")
     uq = m.ffi.new("int32_t *")
     li = m.ffi.new("uint16_t *")
@@ -463,7 +450,7 @@ def test_inconsistent_tables_give_the_safe_output_not_a_crash(tmp_path):
         lg = li[0]
         assert m.lib.run_f32(5, x, u, li) == sg and u[0] == ug[0] and li[0] == lg
     for which in (1, 2, 3, 4, 6):
-        assert m.lib.run_f32(which, 0.5, u, li) & (1 << 4)  # EMPC_STATUS_BAD_ARG
+        assert m.lib.run_f32(which, 0.5, u, li) & STATUS_BAD_ARG
         assert u[0] == 0.25 and li[0] == NO_LAW
         if which in (4, 6):
             continue

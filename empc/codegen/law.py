@@ -17,7 +17,6 @@ the two cannot drift apart.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import uuid
 from pathlib import Path
@@ -269,30 +268,18 @@ def build_c_law(tree: LawTree, workdir: str | os.PathLike, name: str, *, formats
     """Generate, strictly compile (``-std=c99 -Wall -Wextra -Wpedantic -Werror``) and load
     the law as a fresh, uniquely named cffi module in a new sub-directory of ``workdir``.
 
-    A missing compiler raises :class:`empc.observer.cbuild.CompilerNotFound` (callers must
+    A missing compiler raises :class:`empc.toolchain.CompilerNotFound` (callers must
     fail, not pass). With ``sanitize`` undefined behaviour traps (``-fsanitize=undefined``,
     ``-fno-wrapv``).
     """
-    import cffi
-
-    from ..observer.cbuild import compile_strict, find_compiler
+    from ..toolchain import find_compiler, load_cffi
 
     find_compiler()
     formats, fixed = _check(tree, name, formats, fixed)
-    tag = uuid.uuid4().hex[:12]
-    root = Path(workdir) / f"law_{tag}"
+    root = Path(workdir) / f"law_{uuid.uuid4().hex[:12]}"
     out = generate_law(tree, root / "gen", name, formats=formats, fixed=tuple(fixed.values()))
-    c_files = sorted(out.glob("*.c"))
-    compile_strict(c_files, out)
-    ffi = cffi.FFI()
-    ffi.cdef(law_cdef(tree, name, formats=formats, fixed=tuple(fixed.values())))
-    modname = f"_empc_law_{name}_{tag}"
-    san = ["-fsanitize=undefined", "-fsanitize-undefined-trap-on-error"] if sanitize else []
-    ffi.set_source(modname, f'#include "{name}_law.h"\n', sources=[str(p) for p in c_files],
-                   include_dirs=[str(out)],
-                   extra_compile_args=["-std=c99", "-fno-wrapv", *extra_compile_args, *san])
-    path = ffi.compile(tmpdir=str(root / "cffi"), verbose=False)
-    spec = importlib.util.spec_from_file_location(modname, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_cffi(law_cdef(tree, name, formats=formats, fixed=tuple(fixed.values())),
+                    f'#include "{name}_law.h"\n', sorted(out.glob("*.c")), [out], root,
+                    prefix=f"_empc_law_{name}", extra_compile_args=extra_compile_args,
+                    sanitize=sanitize)
     return CLaw(tree, fixed, name, formats, mod.ffi, mod.lib, out)

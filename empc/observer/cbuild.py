@@ -7,57 +7,21 @@ compiler raises :class:`CompilerNotFound` — callers (tests) must fail, never p
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import shutil
-import subprocess
-import tempfile
-import uuid
 from pathlib import Path
 
 import numpy as np
 
 from ..codegen.observer import generate_observer, observer_cdef
+from ..runtime import STATUS_BAD_ARG, runtime_cdef
+from ..toolchain import STRICT_FLAGS, CompilerNotFound, compile_strict, find_compiler, load_cffi
 from .design import ObserverDesign
 
 __all__ = ["CompilerNotFound", "find_compiler", "STRICT_FLAGS", "compile_strict", "CObserverLib",
            "build_c_observer", "CObserver"]
 
-STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror")
-
 #: Runtime helpers exported to Python for the bit-exactness tests.
-RUNTIME_CDEF = """
-int64_t empc_rshift_round_q63(int64_t acc, uint8_t k);
-int32_t empc_sat_q31(int64_t v, empc_status_t *st);
-empc_status_t empc_q31_from_f32(float v, float scale, float lo, float hi, int32_t *out);
-"""
-
-
-class CompilerNotFound(RuntimeError):
-    """No C compiler on this machine."""
-
-
-def find_compiler() -> str:
-    """Path of the C compiler (``$CC``, ``gcc`` or ``cc``) or :class:`CompilerNotFound`."""
-    for cand in (os.environ.get("CC"), "gcc", "cc"):
-        if cand and shutil.which(cand):
-            return shutil.which(cand)
-    raise CompilerNotFound("no C compiler found ($CC, gcc, cc); the C tests cannot run")
-
-
-def compile_strict(sources: list[Path], include_dir: Path, extra: tuple[str, ...] = ()) -> None:
-    """Compile each source with ``-std=c99 -Wall -Wextra -Wpedantic -Werror`` (objects discarded).
-
-    Raises ``RuntimeError`` with the compiler's output on any warning or error.
-    """
-    cc = find_compiler()
-    with tempfile.TemporaryDirectory() as tmp:
-        for src in sources:
-            cmd = [cc, *STRICT_FLAGS, *extra, "-I", str(include_dir), "-c", str(src),
-                   "-o", str(Path(tmp) / (Path(src).stem + ".o"))]
-            res = subprocess.run(cmd, capture_output=True, text=True)
-            if res.returncode != 0:
-                raise RuntimeError(f"strict compile of {src} failed:\n{res.stdout}{res.stderr}")
+RUNTIME_FUNCTIONS = ("empc_rshift_round_q63", "empc_sat_q31", "empc_q31_from_f32")
 
 
 class CObserverLib:
@@ -83,27 +47,13 @@ def build_c_observer(design: ObserverDesign, workdir: str | os.PathLike,
     define signed overflow): any undefined behaviour (signed overflow, bad shifts,
     misaligned access) kills the process with SIGILL instead of passing silently.
     """
-    import cffi
-
     find_compiler()
-    tag = uuid.uuid4().hex[:12]
-    root = Path(workdir) / f"build_{tag}"
-    out = generate_observer(design, root / "gen")
+    out = generate_observer(design, Path(workdir) / f"build_{os.urandom(6).hex()}" / "gen")
     c_files = sorted(out.glob("*.c"))
-    compile_strict(c_files, out)
-    ffi = cffi.FFI()
-    ffi.cdef(observer_cdef(design) + RUNTIME_CDEF)
-    modname = f"_empc_obs_{design.name}_{tag}"
-    # Python's own CFLAGS carry -fwrapv (signed overflow defined); the embedded target has no
-    # such flag, so it is switched off here, and the sanitizer traps (SIGILL) on any UB.
-    san = ["-fsanitize=undefined", "-fsanitize-undefined-trap-on-error"] if sanitize else []
-    ffi.set_source(modname, f'#include "{design.name}.h"\n#include "empc_fixed.h"\n',
-                   sources=[str(p) for p in c_files], include_dirs=[str(out)],
-                   extra_compile_args=["-std=c99", "-fno-wrapv", *extra_compile_args, *san])
-    path = ffi.compile(tmpdir=str(root / "cffi"), verbose=False)
-    spec = importlib.util.spec_from_file_location(modname, path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_cffi(observer_cdef(design) + runtime_cdef(functions=RUNTIME_FUNCTIONS),
+                    f'#include "{design.name}.h"\n#include "empc_fixed.h"\n', c_files, [out],
+                    out.parent, prefix=f"_empc_obs_{design.name}",
+                    extra_compile_args=extra_compile_args, sanitize=sanitize)
     return CObserverLib(design, mod.ffi, mod.lib, out)
 
 
@@ -153,7 +103,7 @@ class CObserver:
         for i in range(x.size):
             self._x[i] = int(x[i]) if self.variant == "q31" else float(x[i])
         st = int(self.c.fn("reset", self.variant)(self.state, k, self._x))
-        if st & 16:
+        if st & STATUS_BAD_ARG:
             raise ValueError(f"reset: {name!r} rejected by the C runtime (BAD_ARG)")
         self.status |= st
         return self._out(self._nx())
