@@ -23,19 +23,17 @@ import numpy as np
 
 from .hybrid import LinearCondition, TimerCondition
 from .mpc import CondensedMPC, solve_condensed
+from .runtime import STATUS_CLAMPED, STATUS_FALLBACK
 from .sim import Sample
 
-__all__ = ["Phase", "PhaseSwitch", "HybridMPC", "OnlineLaw", "SolutionLaw", "STATUS_CLAMPED", "STATUS_INFEASIBLE"]
-
-STATUS_CLAMPED = 1 << 5
-STATUS_INFEASIBLE = 1 << 6
+__all__ = ["Phase", "PhaseSwitch", "HybridMPC", "OnlineLaw", "SolutionLaw", "STATUS_CLAMPED", "STATUS_FALLBACK"]
 
 
 class OnlineLaw:
     """The MPC solved online (DAQP) at each θ: the reference the explicit law must match.
 
     Where the QP is infeasible at θ, the last feasible first move is held and
-    :data:`STATUS_INFEASIBLE` is set.
+    :data:`STATUS_FALLBACK` is set.
     """
 
     def __init__(self, cmpc: CondensedMPC):
@@ -44,14 +42,14 @@ class OnlineLaw:
     def __call__(self, theta_phys: np.ndarray) -> tuple[np.ndarray | None, int]:
         z, _ = solve_condensed(self.cmpc, theta_phys)
         if z is None:
-            return None, STATUS_INFEASIBLE
+            return None, STATUS_FALLBACK
         return self.cmpc.first_move(theta_phys, z), 0
 
 
 class SolutionLaw:
     """The explicit solution of the condensed mpQP evaluated in Python (point location by
     the solver's region list). Outside every region (infeasible θ): ``None`` and
-    :data:`STATUS_INFEASIBLE`."""
+    :data:`STATUS_FALLBACK`."""
 
     def __init__(self, cmpc: CondensedMPC, solution):
         self.cmpc, self.solution = cmpc, solution
@@ -59,7 +57,7 @@ class SolutionLaw:
     def __call__(self, theta_phys: np.ndarray) -> tuple[np.ndarray | None, int]:
         z = self.solution.evaluate(self.cmpc.scale_theta(theta_phys))
         if z is None:
-            return None, STATUS_INFEASIBLE
+            return None, STATUS_FALLBACK
         return self.cmpc.first_move(theta_phys, z), 0
 
 

@@ -109,15 +109,15 @@ TYPES_CDEF = "".join(f"typedef {t} {n};\n" for t, n in
                      re.findall(r"typedef\s+(\w+)\s+(\w+)\s*;", _H["empc_types.h"]))
 
 
-def runtime_cdef(types=(), functions=()) -> str:
+def runtime_cdef(types=(), functions=(), *, typedefs: bool = True) -> str:
     """cffi declarations of runtime structs and functions, cut from the headers.
 
-    Returns :data:`TYPES_CDEF`, then the ``typedef struct {...} NAME;`` of each of ``types``
+    Returns :data:`TYPES_CDEF` (unless ``typedefs`` is false), then the ``typedef struct {...} NAME;`` of each of ``types``
     (array sizes given by runtime constants replaced by their values), then the prototype of
     each of ``functions``. Raises ``KeyError`` naming a type or function no header declares.
     """
     text = _all()
-    parts = [TYPES_CDEF]
+    parts = [TYPES_CDEF] if typedefs else []
     for t in types:
         m = re.search(r"typedef\s+struct\s*\{[^{}]*\}\s*" + re.escape(t) + r"\s*;", text)
         if m is None:

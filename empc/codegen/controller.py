@@ -23,8 +23,10 @@ import numpy as np
 from ..explicit.tree import LawTree
 from ..hybrid import LinearCondition
 from ..observer import ObserverDesign
+from ..runtime import CTL_MAX_THETA, CTL_MAX_U, CTL_MAX_X, runtime_cdef
+from ..toolchain import header_cdef
 from .law import render_law
-from .observer import mem_len, render_observer
+from .observer import observer_cdef, render_observer
 from .render import banner, c_float32, c_ident, environment, runtime_sources
 
 __all__ = ["ControllerPhase", "ControllerSwitch", "render_controller", "controller_cdef",
@@ -35,7 +37,6 @@ RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "
                  "empc_controller.h", "empc_controller.c")
 #: Comparison operators as coded in ``empc_supervisor.h``.
 OP_CODES = {">=": 0, "<=": 1, ">": 2, "<": 3}
-MAX_X, MAX_U, MAX_THETA = 32, 4, 48
 
 
 @dataclass(frozen=True)
@@ -59,14 +60,15 @@ class ControllerSwitch:
     conditions: tuple
 
 
-def _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cdef=False):
+def _context(name, phases, switches, observer, Ts, y_names, u_names, initial):
     nu = len(u_names)
     for p in phases:
-        if p.nx > MAX_X or p.nx + nu + len(p.references) > MAX_THETA:
+        if p.nx > CTL_MAX_X or p.nx + nu + len(p.references) > CTL_MAX_THETA:
             raise ValueError(f"phase {p.name!r}: {p.nx} states and {len(p.references)} references exceed "
-                             f"the runtime limits (EMPC_CTL_MAX_X = {MAX_X}, EMPC_CTL_MAX_THETA = {MAX_THETA})")
-    if nu > MAX_U:
-        raise ValueError(f"inputs: {nu} exceed EMPC_CTL_MAX_U = {MAX_U}")
+                             f"the runtime limits (EMPC_CTL_MAX_X = {CTL_MAX_X}, "
+                             f"EMPC_CTL_MAX_THETA = {CTL_MAX_THETA})")
+    if nu > CTL_MAX_U:
+        raise ValueError(f"inputs: {nu} exceed EMPC_CTL_MAX_U = {CTL_MAX_U}")
     if not switches:
         raise ValueError("controller.switches: the supervisor needs at least one switch")
     conds, weights, sw = [], [], []
@@ -108,11 +110,10 @@ def _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cd
     inputs = dict(name=name, switches=sw, conditions=conds, weights=weights, phases=ph,
                   obs=observer.name, Ts=Ts, y=list(y_names), u=list(u_names), initial=initial)
     return dict(banner=banner(inputs), name=name, NAME=name.upper(), obs_name=observer.name,
-                obs_mem_len=mem_len(observer), phases=ph, switches=sw, conditions=conds, weights=weights,
+                phases=ph, switches=sw, conditions=conds, weights=weights,
                 nu=nu, ny=len(y_names), y_names=list(y_names), u_names=list(u_names), initial=initial,
                 Ts_us=f"{Ts * 1e6:g}", delay=observer.delay if hasattr(observer, "delay") else 0,
-                u_safe=[c_float32(v) for v in np.ravel(u_safe)], max_u=MAX_U,
-                max_theta=MAX_THETA, cdef=cdef)
+                u_safe=[c_float32(v) for v in np.ravel(u_safe)])
 
 
 def render_controller(name: str, phases: Sequence[ControllerPhase], switches: Sequence[ControllerSwitch],
@@ -143,7 +144,10 @@ def render_controller(name: str, phases: Sequence[ControllerPhase], switches: Se
 
 
 def controller_cdef(name: str, phases, switches, observer, Ts, y_names, u_names, initial: int = 0) -> str:
-    """cffi ``cdef`` text of the controller API (rendered by the header's template)."""
-    ctx = _context(name, phases, switches, observer, Ts, y_names, u_names, initial, cdef=True)
+    """cffi ``cdef`` text of the controller API: the observer's (:func:`.observer.observer_cdef`),
+    the runtime's ``empc_ctl_hdr_t`` (cut from ``empc_controller.h``) and the generated header's
+    own declarations (:func:`empc.toolchain.header_cdef`)."""
+    ctx = _context(name, phases, switches, observer, Ts, y_names, u_names, initial)
     text = environment().get_template("controller.h.j2").render(**ctx)
-    return "\n".join(l for l in text.splitlines() if not l.startswith("#define"))
+    return (observer_cdef(observer) + runtime_cdef(types=("empc_ctl_hdr_t",), typedefs=False)
+            + header_cdef(text))

@@ -26,6 +26,8 @@ import numpy as np
 from ..explicit.fixed import FixedLaw, quantise_tree
 from ..explicit.simplify import Budget
 from ..explicit.tree import LawTree
+from ..runtime import TYPES_CDEF
+from ..toolchain import header_cdef
 from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
 
 __all__ = ["RUNTIME_FILES", "FORMATS", "render_law", "generate_law", "law_cdef", "build_c_law", "CLaw"]
@@ -198,7 +200,7 @@ def render_law(tree: LawTree, name: str, *, formats=("f32",), fixed=None,
     ctx = _context(tree, name, formats, fixed)
     env = environment()
     files = {
-        f"{name}_law.h": env.get_template("law.h.j2").render(cdef=False, **ctx),
+        f"{name}_law.h": env.get_template("law.h.j2").render(**ctx),
         f"{name}_law.c": env.get_template("law.c.j2").render(**ctx),
     }
     if with_runtime:
@@ -212,11 +214,12 @@ def generate_law(tree: LawTree, out_dir: str | os.PathLike, name: str, **kw) -> 
 
 
 def law_cdef(tree: LawTree, name: str, *, formats=("f32",), fixed=None) -> str:
-    """cffi ``cdef`` text of the generated API: the header's declarations without
-    ``#include``/guards, plus the three typedefs they use."""
+    """cffi ``cdef`` text of the generated API: the runtime's typedefs
+    (:data:`empc.runtime.TYPES_CDEF`) and the generated header's own declarations
+    (:func:`empc.toolchain.header_cdef`)."""
     formats, fixed = _check(tree, name, formats, fixed)
     ctx = _context(tree, name, formats, fixed)
-    return environment().get_template("law.h.j2").render(cdef=True, **ctx)
+    return TYPES_CDEF + header_cdef(environment().get_template("law.h.j2").render(**ctx))
 
 
 class CLaw:

@@ -24,6 +24,8 @@ import numpy as np
 from ..observer.design import ObserverDesign
 from ..observer.fixed import AffineQ31, FixedTables, quantise_design
 from ..observer.reference import delay_operators, reset_rows, tagged_window_operators
+from ..runtime import runtime_cdef
+from ..toolchain import header_cdef
 from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
 
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
@@ -229,14 +231,21 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
         a["n"] = len(vals)
         a["lines"] = [", ".join(vals[i:i + 6]) for i in range(0, len(vals), 6)]
     return dict(
+        _header_context(design), off_now=off_now(design), at=layout(design),
+        arrays=arrays, farrays=farrays, qmodes=qmodes, fmodes=fmodes, qresets=qresets,
+        fresets=fresets,
+    )
+
+
+def _header_context(design: ObserverDesign) -> dict:
+    """What ``observer.h.j2`` prints (sizes and names; no tables)."""
+    name = c_ident(design.name, "name")
+    return dict(
         banner=banner(design.inputs), name=name, NAME=name.upper(),
         ny=design.ny, nu=design.m, delay=design.d, nx_max=design.nx_max,
         n_modes=len(design.modes), n_resets=len(design.resets), mem_len=mem_len(design),
-        off_now=off_now(design), at=layout(design),
         modes=[md.name for md in design.modes], resets=[rs.name for rs in design.resets],
-        nx=[md.n for md in design.modes],
-        arrays=arrays, farrays=farrays, qmodes=qmodes, fmodes=fmodes, qresets=qresets,
-        fresets=fresets, channels=list(ms.names),
+        nx=[md.n for md in design.modes], channels=list(design.measurement.names),
     )
 
 
@@ -264,30 +273,8 @@ def generate_observer(design: ObserverDesign, out_dir: str | os.PathLike,
 
 
 def observer_cdef(design: ObserverDesign) -> str:
-    """cffi ``cdef`` text for the generated API (no ``#include``/``#ifdef``)."""
-    n = c_ident(design.name, "name")
-    N = n.upper()
-    lines = [
-        "typedef uint32_t empc_status_t;",
-        "typedef int32_t q31_t;",
-        f"typedef struct {{ ...; }} {n}_q31_state_t;",
-        f"typedef struct {{ ...; }} {n}_f32_state_t;",
-        f"#define {N}_NY {design.ny}",
-        f"#define {N}_NU {design.m}",
-        f"#define {N}_NX_MAX {design.nx_max}",
-        f"#define {N}_DELAY {design.d}",
-        f"#define {N}_MEM_LEN {mem_len(design)}",
-    ]
-    for v in ("q31", "f32"):
-        T = "q31_t" if v == "q31" else "float"
-        lines += [
-            f"empc_status_t {n}_init_{v}({n}_{v}_state_t *s, uint8_t mode);",
-            f"empc_status_t {n}_set_{v}({n}_{v}_state_t *s, const {T} *x, const {T} *e);",
-            f"empc_status_t {n}_step_{v}({n}_{v}_state_t *s, const float *y, {T} *xhat);",
-            f"empc_status_t {n}_reset_{v}({n}_{v}_state_t *s, uint8_t reset, {T} *xhat);",
-            f"empc_status_t {n}_input_{v}({n}_{v}_state_t *s, const {T} *u);",
-            f"void {n}_offset_{v}(const {n}_{v}_state_t *s, {T} *e_now);",
-            f"uint8_t {n}_mode_{v}(const {n}_{v}_state_t *s);",
-            f"empc_status_t {n}_status_{v}(const {n}_{v}_state_t *s);",
-        ]
-    return "\n".join(lines) + "\n"
+    """cffi ``cdef`` text of the generated API: the runtime's typedefs and ``empc_obs_hdr_t``
+    (cut from ``empc_observer.h``) and the generated header's own declarations
+    (:func:`empc.toolchain.header_cdef`; no ``#include``/``#if``)."""
+    text = environment().get_template("observer.h.j2").render(**_header_context(design))
+    return runtime_cdef(types=("empc_obs_hdr_t",)) + header_cdef(text)

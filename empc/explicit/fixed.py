@@ -55,27 +55,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .geometry import box_map, to_t, vertices
-from .tree import STATUS_CLAMPED, STATUS_FALLBACK, LawTree
+from ..runtime import Q31_MAX, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_SATURATED, rnd, rshift_round
+from .tree import LawTree
 
 __all__ = ["FixedLaw", "quantise_tree", "rnd", "rshift_round", "STATUS_SATURATED", "Q31_MAX"]
-
-STATUS_SATURATED = 1 << 0
-Q31_MAX = (1 << 31) - 1
-
-
-def rnd(x):
-    """Round half away from zero (float or array) to Python/NumPy integers (int64)."""
-    x = np.asarray(x, float)
-    return (np.sign(x) * np.floor(np.abs(x) + 0.5)).astype(np.int64)
-
-
-def rshift_round(acc, k):
-    """``empc_rshift_round_q63``: round-half-away-from-zero of ``acc · 2^-k`` (int64 arrays)."""
-    acc = np.asarray(acc, np.int64)
-    k = np.asarray(k, np.int64)
-    mag = np.abs(acc)
-    r = np.where(k == 0, mag, (mag >> k) + ((mag >> np.maximum(k - 1, 0)) & 1))
-    return np.where(acc < 0, -r, r)
 
 
 def _exp_above(m: float, strict: bool = True) -> int:

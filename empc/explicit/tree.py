@@ -52,18 +52,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..runtime import LAW_NONE, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_MEAS_NAN
 from .geometry import ball, box_map, box_rows, to_t, to_theta, vertices
 from .simplify import Budget, BudgetExceededError, PiecewiseAffineLaw
 
 __all__ = ["LawTree", "TreeStats", "build_tree", "STATUS_CLAMPED", "STATUS_FALLBACK",
            "STATUS_MEAS_NAN", "NO_LAW", "UINT16_MAX"]
 
-#: Status bits, mirroring ``c_runtime/empc_types.h``.
-STATUS_MEAS_NAN = 1 << 1
-STATUS_CLAMPED = 1 << 5
-STATUS_FALLBACK = 1 << 6
-#: Law index reported for a non-finite parameter.
-NO_LAW = 0xFFFF
+#: Law index reported for a non-finite parameter (``EMPC_LAW_NONE``).
+NO_LAW = LAW_NONE
 UINT16_MAX = 0xFFFF
 
 

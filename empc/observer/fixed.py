@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..runtime import Q31_MAX, round_half_away, rshift_round, sat_q31
 from .design import ObserverDesign
 from .reference import STATUS, delay_operators, measurement_validity
 
@@ -43,7 +44,6 @@ __all__ = [
     "FixedObserver", "to_q31", "from_q31",
 ]
 
-Q31_MAX = (1 << 31) - 1
 _ACC_MAX = 1 << 62
 
 
@@ -61,35 +61,10 @@ def exponent_for(r: float, where: str = "range") -> int:
     return e
 
 
-def round_half_away(v) -> np.ndarray:
-    """Round float values half away from zero (exact for |v| < 2^52)."""
-    v = np.asarray(v, dtype=np.float64)
-    return np.sign(v) * np.floor(np.abs(v) + 0.5)
-
-
-def rshift_round(acc, k) -> np.ndarray:
-    """``rnd(acc · 2^-k)`` for int64 ``acc`` and ``0 ≤ k ≤ 62``, half away from zero.
-
-    Computed as ``C`` does: on the unsigned magnitude ``m``,
-    ``(m >> k) + ((m >> (k-1)) & 1)`` (which is ``floor((m + 2^(k-1)) / 2^k)`` without
-    overflow), clamped to ``2^63 − 1``, then the sign is put back.
-    """
-    acc = np.asarray(acc, dtype=np.int64)
-    k = np.minimum(np.asarray(k, dtype=np.uint64), np.uint64(62))
-    with np.errstate(over="ignore"):
-        u = acc.astype(np.uint64)
-        mag = np.where(acc < 0, np.uint64(0) - u, u)
-    km1 = np.maximum(k, np.uint64(1)) - np.uint64(1)
-    r = np.where(k > 0, (mag >> k) + ((mag >> km1) & np.uint64(1)), mag)
-    r = np.minimum(r, np.uint64(2 ** 63 - 1)).astype(np.int64)
-    return np.where(acc < 0, -r, r)
-
-
 def saturate(v) -> tuple[np.ndarray, bool]:
-    """Clip to ``±(2^31 − 1)``; returns ``(values, saturated)``."""
-    v = np.asarray(v, dtype=np.int64)
-    s = bool(np.any(np.abs(v) > Q31_MAX))
-    return np.clip(v, -Q31_MAX, Q31_MAX), s
+    """:func:`empc.runtime.sat_q31` with one flag: ``(values, any value was clipped)``."""
+    v, s = sat_q31(v)
+    return v, bool(np.any(s))
 
 
 def to_q31(x, exps) -> np.ndarray:

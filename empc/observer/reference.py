@@ -21,20 +21,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..runtime import STATUS
 from .design import ObserverDesign
 
 __all__ = ["STATUS", "FloatObserver", "measurement_validity", "delay_operators", "reset_rows",
            "tagged_window_operators"]
 
-#: Status bits, mirrored from ``c_runtime/empc_types.h``.
-STATUS = {
-    "OK": 0,
-    "SATURATED": 1 << 0,
-    "MEAS_NAN": 1 << 1,
-    "MEAS_RANGE": 1 << 2,
-    "PREDICT_ONLY": 1 << 3,
-    "BAD_ARG": 1 << 4,
-}
 
 
 def measurement_validity(design: ObserverDesign, y, f32: bool = False) -> tuple[np.ndarray, int]:
