@@ -74,7 +74,7 @@ def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False,
     fails the build.
     """
     ctl = cfg.controller
-    A, B, C, D, names = phase_model(cfg.model, cfg.plant, cfg.params, phase.model, phase.operator,
+    A, B, C, D, names = phase_model(cfg.plant_model, cfg.plant, cfg.params, phase.model, phase.operator,
                                     f"controller.phases.{phase.name}")
     model = discretise(A, B, C, D, cfg.Ts, state_names=names)
     try:
@@ -127,8 +127,8 @@ def python_controller(cfg: Config, designs: tuple[PhaseDesign, ...], law: str = 
     law : {"explicit", "online"}
         Evaluate each phase's explicit solution, or solve its QP online (DAQP).
     state_source : callable, optional
-        ``sample -> x`` in the initial phase's coordinates; default: the full plant state
-        in absolute coordinates for the nutrunner, the plant state otherwise.
+        ``sample -> x`` in the initial phase's coordinates; default: the plant model's
+        (:meth:`empc.models.base.PlantModel.state_source`), else the plant state.
     """
     from .controller import HybridMPC, OnlineLaw, Phase, PhaseSwitch, SolutionLaw
 
@@ -143,11 +143,7 @@ def python_controller(cfg: Config, designs: tuple[PhaseDesign, ...], law: str = 
                             np.array([i.lower for i in inp]), np.array([i.upper for i in inp])))
     switches = [PhaseSwitch(s.source, s.target, s.conditions, s.R, s.r, s.name) for s in cfg.controller.switches]
     if state_source is None:
-        if cfg.model == "nutrunner":
-            from .models.nutrunner import absolute_state
-            state_source = lambda s: absolute_state(s, cfg.params)  # noqa: E731
-        else:
-            state_source = lambda s: np.asarray(s.x, float)  # noqa: E731
+        state_source = cfg.plant_model.state_source(cfg.params) or (lambda s: np.asarray(s.x, float))
     return HybridMPC(phases, switches, cfg.controller.initial, state_source, len(cfg.plant.input_names))
 
 
@@ -166,8 +162,10 @@ def explicit_law(d: PhaseDesign, max_bytes: int | None = None):
 def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
     """Stage 3: one observer mode per phase, resets from the controller's switches.
 
-    The measured channels are the config's sensor outputs, with its delay; σ is the sensor
-    noise (the quantisation step/√12 for a noiseless quantised channel).
+    The measured channels are the config's sensor outputs, with its delay and valid ranges
+    (``cfg.sensor_range``); σ is the sensor noise (the quantisation step/√12 for a noiseless
+    quantised channel). ``Qw``, the state ranges and the operating box of each phase are the
+    config's or the plant model's defaults.
     """
     from .observer import MeasurementSpec, ModeSpec, ResetSpec, design_observer
 
@@ -179,27 +177,19 @@ def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
         if s <= 0:
             raise BuildError(f"sensor.noise_std.{o}: the observer needs a noise level > 0 (or a quantum)")
         sigma.append(s)
-    if cfg.model == "nutrunner":
-        from .observer import nutrunner as on
-        base = on.nutrunner_measurement(cfg.params)
-        lo = tuple(base.lo[base.names.index(o)] for o in sen.outputs)
-        hi = tuple(base.hi[base.names.index(o)] for o in sen.outputs)
-        boxes = on.operating_boxes(cfg.params)
-    else:
-        lo, hi, boxes = tuple(-1e6 for _ in idx), tuple(1e6 for _ in idx), None
+    if cfg.sensor_range is None:
+        raise BuildError("sensor.range: missing (the observer's valid measurement range of every output)")
+    lo = tuple(r[0] for r in cfg.sensor_range)
+    hi = tuple(r[1] for r in cfg.sensor_range)
     meas = MeasurementSpec(tuple(sen.outputs), tuple(sigma), lo, hi, sen.delay)
+    pm = cfg.plant_model
     modes = []
     for d in designs:
         sp = d.spec
-        A, B, C, D, names = phase_model(cfg.model, cfg.plant, cfg.params, sp.model, sp.operator,
+        A, B, C, D, names = phase_model(pm, cfg.plant, cfg.params, sp.model, sp.operator,
                                         f"controller.phases.{sp.name}")
-        if cfg.model == "nutrunner":
-            from .observer import nutrunner as on
-            Qw = sp.observer_Qw or tuple(on.default_qw(sp.model))
-            xr = sp.observer_x_range or (on.NUTRUNNER_S_RANGE if sp.model == "S" else on.NUTRUNNER_X_RANGE)
-            oper = boxes[sp.model]
-        else:
-            Qw, xr, oper = sp.observer_Qw, sp.observer_x_range, None
+        dflt = pm.observer_defaults(cfg.params, sp.model, sp.operator)
+        Qw, xr, oper = sp.observer_Qw or dflt.Qw, sp.observer_x_range or dflt.x_range, dflt.operating_box
         modes.append(ModeSpec(sp.name, A, B, np.asarray(C)[idx], np.asarray(D)[idx], np.asarray(Qw),
                               tuple(xr), tuple(names), None, oper))
     resets = []

@@ -40,24 +40,29 @@ def _write_atomic(path: Path, data: bytes) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .config import load_config
-    from .metrics import METRIC_UNITS
-    from .scenarios import SCENARIOS, run_scenario
 
-    if args.scenario == "list":
-        width = max(len(n) for n in SCENARIOS)
-        for name, sc in SCENARIOS.items():
-            print(f"{name:<{width}}  {sc.description}")
-        return 0
     cfg = load_config(args.config)
+    pm = cfg.plant_model
+    scenarios = pm.scenarios()
+    if not scenarios:
+        raise ValueError(f"{cfg.source}: plant.model = {cfg.model!r} has no scenarios to simulate")
+    if args.scenario == "list":
+        width = max(len(n) for n in scenarios)
+        for name, desc in scenarios.items():
+            print(f"{name:<{width}}  {desc}")
+        return 0
+    if args.scenario is None:
+        args.scenario = pm.default_scenario or next(iter(scenarios))
+    units = pm.metric_units()
     t0 = time.perf_counter()
-    res = run_scenario(cfg, args.scenario, seed=args.seed)
+    res = pm.run_scenario(cfg, args.scenario, seed=args.seed)
     wall = time.perf_counter() - t0
     print(f"scenario {args.scenario}: {res.scenario.description}")
     print(f"config {cfg.source} (k_j = {res.params.value('k_j'):g} Nm/rad, operator {res.scenario.operator}"
           + (f", preload {res.preload_N:.2f} N" if res.preload_N else "") + f"), {wall:.2f} s")
     print(f"{'metric':<22} {'value':>12}  unit")
     for k, v in res.metrics.items():
-        print(f"{k:<22} {v:>12.5g}  {METRIC_UNITS.get(k, '')}")
+        print(f"{k:<22} {v:>12.5g}  {units.get(k, '')}")
     if res.trajectory.flags:
         for name, t in res.trajectory.flags.items():
             print(f"flag: {name} at t = {t * 1e3:.3f} ms")
@@ -71,15 +76,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         _write_atomic(Path(args.json), (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
         print(f"wrote {args.json}")
     if args.plot:
-        from .plots import plot_nutrunner_run
-
         plot_path = Path(args.plot)
         if not plot_path.parent.exists():
             raise ValueError(f"--plot: output folder {str(plot_path.parent)!r} does not exist")
         tmp = plot_path.with_name(f".{plot_path.name}.tmp.png")
         try:
-            plot_nutrunner_run(res.trajectory, tmp, f"{args.scenario}: {res.scenario.description}",
-                               res.params.value("N"))
+            pm.plot_run(res.trajectory, tmp, f"{args.scenario}: {res.scenario.description}", res.params)
             os.replace(tmp, plot_path)
         finally:
             if tmp.exists():
@@ -116,13 +118,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
     import json as _json
 
     from .build import BuildError, build
-    from .campaign import run_campaign
     from .config import load_config
-    from .report import markdown_tables, write_report
+    from .models.base import PlantModel
 
     cfg = load_config(args.config)
-    if cfg.model != "nutrunner":
-        raise ValueError(f"{cfg.source}: the report's scenarios need plant.model = 'nutrunner'")
+    pm = cfg.plant_model
+    if type(pm).run_report is PlantModel.run_report:
+        raise ValueError(f"{cfg.source}: plant.model = {cfg.model!r} has no report campaign")
     if args.seeds < 1:
         raise ValueError(f"--seeds: must be ≥ 1, got {args.seeds}")
     bench = None
@@ -138,9 +140,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
         except BuildError as exc:
             print(f"empc: build failed, no report written: {exc}", file=sys.stderr)
             return 1
-        camp = run_campaign(cfg, res, seeds=args.seeds, robust_seeds=args.robust_seeds, workdir=tmp)
-        write_report(out, camp, res.description, cfg.params.value("N"), bench, f"empc report: {cfg.name}")
-    print(markdown_tables(camp, res.description, bench))
+        camp, tables, write = pm.run_report(cfg, res, args.seeds, args.robust_seeds, tmp)
+        write(out, bench, f"empc report: {cfg.name}")
+    print(tables(bench))
     print(f"wrote {out / 'report.html'} and {out / 'report.md'} ({camp.seconds:.0f} s of simulation)")
     return 0
 
@@ -150,20 +152,20 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--version", action="version", version=f"empc {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
     sp = sub.add_parser("simulate", help="run a closed-loop scenario on the Python hybrid plant")
-    sp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped nutrunner)")
-    sp.add_argument("--scenario", default="two_step_stiff", help="scenario name, or 'list'")
+    sp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped reference config)")
+    sp.add_argument("--scenario", default=None, help="scenario name, or 'list' (default: the model's)")
     sp.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     sp.add_argument("--json", default=None, metavar="PATH", help="write the metrics as JSON")
     sp.add_argument("--plot", default=None, metavar="PATH", help="write a PNG of the run")
     sp.set_defaults(func=_cmd_simulate)
     bp = sub.add_parser("build", help="generate the explicit-MPC controller C from a config")
-    bp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped nutrunner)")
+    bp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped reference config)")
     bp.add_argument("-o", "--output", default=None, metavar="DIR",
                     help="output folder (default: generated/<name>); replaced atomically")
     bp.add_argument("--progress", action="store_true", help="show the mpQP solver's progress bar")
     bp.set_defaults(func=_cmd_build)
     rp = sub.add_parser("report", help="co-simulate the built C and write an HTML/Markdown report")
-    rp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped nutrunner)")
+    rp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped reference config)")
     rp.add_argument("-o", "--output", default=None, metavar="DIR", help="report folder (default: report)")
     rp.add_argument("--seeds", type=int, default=100, help="Monte-Carlo noise seeds (default 100)")
     rp.add_argument("--robust-seeds", type=int, default=3, help="seeds per robustness case (default 3)")

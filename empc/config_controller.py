@@ -1,7 +1,7 @@
 """The ``[controller]`` section of a config: phases (one MPC each), switches, budgets.
 
-A phase names its design model (a nutrunner design phase ``R``/``T``/``S`` with an operator
-variant, or a mode of a linear plant) and its MPC, whose keys map one to one onto
+A phase names its design model (asked of the plant model, :meth:`empc.models.base.PlantModel.design_model`:
+a mode of a linear plant, or a built-in model's design phase with a variant) and its MPC, whose keys map one to one onto
 :class:`empc.mpc.MPCSpec`. A number anywhere in the section may be written as a constant
 expression of the plant's parameters, e.g. ``upper = "omega_max"`` or ``"N*theta_snug"``.
 Switches are supervisor rules between phases: guards linear in the source phase's states,
@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .config import parse_affine_map, parse_guard
+from . import models as _models
+from .configtext import parse_affine_map, parse_guard
 from .expr import parse_affine
 from .hybrid import HybridPlant, LinearCondition, TimerCondition
 from .mpc import Bound, Input, Interval, LinearSignal, MPCSpec, Slack, Terminal, Track
@@ -35,16 +36,16 @@ class PhaseSpec:
     ----------
     name : str
     model : str
-        Nutrunner: ``"R"``, ``"T"`` or ``"S"``; linear plant: a plant mode name.
+        The design model's name in the plant model (linear plant: a plant mode name).
     operator : str
-        Nutrunner operator variant of the design model (``"slack"``/``"stiff"``).
+        The plant model's variant of the design model (``""`` if it has none).
     mpc : MPCSpec
     references : tuple of float
         Run-time values of the MPC's reference parameters, in ``mpc.references`` order.
     state_names : tuple of str
     observer_Qw : tuple of float or None
         Diagonal process-noise covariance per sample of this phase's observer mode
-        (``None``: the built-in model's default).
+        (``None``: the plant model's default).
     observer_x_range : tuple of float or None
         State magnitude bounds for the fixed-point observer (``None``: default).
     """
@@ -108,27 +109,27 @@ class ControllerSpec:
         raise KeyError(name)
 
 
-def phase_model(plant_model: str, plant: HybridPlant, params: ParameterTable, model: str,
+def _model(plant_model) -> "_models.PlantModel":
+    return plant_model if isinstance(plant_model, _models.PlantModel) else _models.get_model(plant_model)
+
+
+def phase_model(plant_model, plant: HybridPlant, params: ParameterTable, model: str,
                 operator: str, where: str):
-    """Continuous ``(A, B, C, D, state_names)`` of a phase's design model."""
-    if plant_model == "nutrunner":
-        from .models import nutrunner as nr
-        if model not in ("R", "T", "S"):
-            raise ValueError(f"{where}.model: nutrunner design models are 'R', 'T', 'S'; got {model!r}")
-        if operator not in ("slack", "stiff"):
-            raise ValueError(f"{where}.operator: must be 'slack' or 'stiff', got {operator!r}")
-        return nr.design_matrices(params, model, operator)
-    if model not in plant.mode_names:
-        raise ValueError(f"{where}.model: unknown plant mode {model!r}; modes: {', '.join(plant.mode_names)}")
-    q = plant.mode(model)
-    if q.c.any() or q.e.any():
-        raise ValueError(f"{where}.model: mode {model!r} is affine (c or e non-zero); the MPC needs a linear model")
-    return q.A, q.B, q.C, q.D, q.state_names
+    """Continuous ``(A, B, C, D, state_names)`` of a phase's design model.
+
+    ``plant_model`` is a :class:`empc.models.base.PlantModel` or its registered name.
+    """
+    return _model(plant_model).design_model(plant, params, model, operator, where)
 
 
-def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: ParameterTable,
+def parse_controller(raw: Any, plant_model, plant: HybridPlant, params: ParameterTable,
                      error=ValueError) -> ControllerSpec:
-    """Validate the ``[controller]`` table; errors are raised as ``error`` (a ValueError)."""
+    """Validate the ``[controller]`` table; errors are raised as ``error`` (a ValueError).
+
+    ``plant_model`` (a :class:`empc.models.base.PlantModel` or its name) gives the phases'
+    design models and the observer defaults; a key without a default is required.
+    """
+    pm = _model(plant_model)
     consts = {k: params.value(k) for k in params}
 
     def fail(msg):
@@ -187,9 +188,9 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
             raise fail(f"{w}: phase names must be C identifiers of at most 24 characters")
         praw = table(praw, w)
         keys(praw, w, required=("model", "mpc"), optional=("operator", "references", "observer"))
-        operator = praw.get("operator", "slack" if plant_model == "nutrunner" else "")
+        operator = praw.get("operator", pm.default_variant)
         try:
-            A, B, C, D, snames = phase_model(plant_model, plant, params, praw["model"], operator, w)
+            A, B, C, D, snames = phase_model(pm, plant, params, praw["model"], operator, w)
         except ValueError as exc:
             raise fail(str(exc)) from None
         mpc = _mpc(table(praw["mpc"], f"{w}.mpc"), f"{w}.mpc", snames, plant, num, integer, interval,
@@ -210,6 +211,7 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
         obs = table(praw.get("observer", {}), f"{w}.observer")
         keys(obs, f"{w}.observer", optional=("Qw", "x_range"))
         vecs = {}
+        dflt = pm.observer_defaults(params, praw["model"], operator)
         for key in ("Qw", "x_range"):
             if key in obs:
                 val = obs[key]
@@ -219,8 +221,8 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
                 if any(x < 0 for x in vals) or (key == "x_range" and any(x <= 0 for x in vals)):
                     raise fail(f"{w}.observer.{key}: entries must be {'> 0' if key == 'x_range' else '≥ 0'}, got {val!r}")
                 vecs[key] = vals
-            elif plant_model != "nutrunner":
-                raise fail(f"{w}.observer.{key}: missing (required for a linear plant)")
+            elif getattr(dflt, key) is None:
+                raise fail(f"{w}.observer.{key}: missing (plant.model = {pm.name!r} has no default)")
         phases.append(PhaseSpec(pname, praw["model"], operator, mpc, tuple(refs), tuple(snames),
                                 vecs.get("Qw"), vecs.get("x_range")))
     byname = {p.name: p for p in phases}
@@ -241,7 +243,7 @@ def parse_controller(raw: Any, plant_model: str, plant: HybridPlant, params: Par
             if val not in byname:
                 raise fail(f"{w}.{key}: unknown phase {val!r}; phases: {', '.join(byname)}")
         sp = byname[src]
-        A, B, C, D, snames = phase_model(plant_model, plant, params, sp.model, sp.operator, w)
+        A, B, C, D, snames = phase_model(pm, plant, params, sp.model, sp.operator, w)
         inputs = [inp.name for inp in sp.mpc.inputs]
         conds = parse_guard(s["guard"], f"{w}.guard", snames, C, D, plant.output_names, inputs, consts,
                             timer="time_in_phase")

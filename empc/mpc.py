@@ -1036,7 +1036,7 @@ def solve_direct(spec: MPCSpec, model: DiscreteModel, theta_phys, output_names=N
         Ps = 0.5 * (P + P.T)
         terms.append(cp.quad_form(xiH, Ps, assume_PSD=True))
     # A positive factor on the objective changes no minimiser; it keeps Clarabel's
-    # termination tests meaningful when ρ or Q·r² are 1e7 (the nutrunner).
+    # termination tests meaningful when ρ or Q·r² are 1e7 (the reference plant).
     refmag = [1.0] + [abs(v) for v in r.values()] + \
         [abs(t.reference) for t in spec.tracks if not isinstance(t.reference, str)]
     wmax = max([1.0] + [t.weight * max(refmag) ** 2 for t in spec.tracks]

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from empc import baselines as bl
+from empc.models.nutrunner import baselines as bl
 from empc.config import load_config
 from empc.models import nutrunner as nr
-from empc.params import NUTRUNNER_PARAMETERS as P
-from empc.scenarios import run_scenario
+from empc.models.nutrunner.params import NUTRUNNER_PARAMETERS as P
+from empc.models.nutrunner.scenarios import run_scenario
 from empc.sim import simulate
 
 

@@ -11,7 +11,7 @@ from empc.build import BuildError, build
 from empc.cli import main
 from empc.codegen.law import law_cdef
 from empc.config import load_config, parse_config
-from empc.metrics import nutrunner_metrics
+from empc.models.nutrunner.metrics import nutrunner_metrics
 from empc.models import nutrunner as nr
 from empc.runtime import STATUS_CLAMPED, STATUS_FALLBACK, TYPES_CDEF
 from empc.toolchain import load_cffi
@@ -185,7 +185,7 @@ def test_compiled_controller_closes_the_loop(built, tmp_path):
     """Observer + supervisor + four explicit laws, compiled, against the hybrid plant with the
     1 ms delay and sensor noise (slack operator stiffening at t_snug + 120 ms)."""
     cfg, res = built
-    from empc.campaign import compile_controller
+    from empc.models.nutrunner.campaign import compile_controller
     ctl = compile_controller(cfg, res, tmp_path)
     finals = []
     for seed in range(3):
@@ -250,7 +250,7 @@ def test_q31_law_tables_option(built, tmp_path):
         u_q = fx.u_of(U)
         u_py, _, _ = t.evaluate_batch(th)
         assert np.abs(u_q - u_py).max() <= fx.bound.max() * (1 + 1e-9), d.spec.name
-    from empc.campaign import compile_controller, run_mpc
+    from empc.models.nutrunner.campaign import compile_controller, run_mpc
     c_q = compile_controller(cfg_q, res_q, tmp_path)
     c_f = compile_controller(cfg, res, tmp_path)
     for seed in (0, 1):
@@ -279,7 +279,7 @@ def test_thesis_formulation_config_rebuilds_the_benchmark_mpqp():
 
 def test_soft_joint_config_closes_the_loop(tmp_path):
     """The thesis's soft joint (k_j = 11 Nm/rad) with its own controller, compiled C, delay and noise."""
-    from empc.campaign import compile_controller, run_mpc
+    from empc.models.nutrunner.campaign import compile_controller, run_mpc
     cfg = load_config(ROOT / "examples" / "nutrunner_soft_joint.toml")
     res = build(cfg, tmp_path / "soft")
     c = compile_controller(cfg, res, tmp_path)

@@ -6,7 +6,7 @@ from scipy.signal import cont2discrete
 
 from empc.discretise import delay_samples, discretise, with_output_delay, zoh
 from empc.models import nutrunner as nr
-from empc.params import NUTRUNNER_PARAMETERS as P
+from empc.models.nutrunner.params import NUTRUNNER_PARAMETERS as P
 
 
 @pytest.mark.parametrize("phase", ["R", "T", "S"])

@@ -8,7 +8,7 @@ import pytest
 from empc.observer.analysis import error_bound, overflow_report, worst_case
 from empc.observer.fixed import (Q31_MAX, exponent_for, quantise_affine, quantise_design, rshift_round,
                                  round_half_away, saturate, to_q31)
-from empc.observer.nutrunner import nutrunner_observer
+from empc.models.nutrunner.observer import nutrunner_observer
 
 
 @pytest.fixture(scope="module")

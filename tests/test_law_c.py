@@ -78,7 +78,7 @@ def di5(tmp_path_factory):
 def hp60(tmp_path_factory):
     """The nutrunner tightening MPC (Hp = 60, Hc = 2) in physical units through CondensedMPC."""
     from empc.models.nutrunner import OUTPUT_NAMES
-    from empc.models.nutrunner_mpc import design_model, tightening_spec
+    from empc.models.nutrunner.mpc import design_model, tightening_spec
     spec, model = tightening_spec(variant="hp60"), design_model()
     cm = condense(spec, model, OUTPUT_NAMES)
     sol = _solve(cm.mpqp)

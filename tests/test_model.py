@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from empc.models import nutrunner as nr
-from empc.params import NUTRUNNER_PARAMETERS as P, Parameter, ParameterTable
+from empc.models.nutrunner.params import NUTRUNNER_PARAMETERS as P
+from empc.params import Parameter, ParameterTable
 
 
 def test_parameter_table_has_units_and_tags():

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from empc.models.nutrunner import OUTPUT_NAMES
-from empc.models.nutrunner_mpc import (design_model, rundown_spec, spring_torque,
+from empc.models.nutrunner.mpc import (design_model, rundown_spec, spring_torque,
                                        tightening_spec)
 from empc.mpc import condense, solve_condensed, solve_direct
 from empc.mpqp.problem import load_npz
-from empc.params import NUTRUNNER_PARAMETERS
+from empc.models.nutrunner.params import NUTRUNNER_PARAMETERS
 
 SHIPPED = {
     "hp60": "nutrunner_tightening_hp60_hc2_mpqp.npz",

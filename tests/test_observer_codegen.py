@@ -12,7 +12,7 @@ from empc.codegen.observer import observer_cdef, render_observer
 from empc.codegen.render import (banner, c_double, c_float32, c_int, canonical_json, input_hash,
                                  write_directory)
 from empc.observer.fixed import quantise_design
-from empc.observer.nutrunner import nutrunner_observer
+from empc.models.nutrunner.observer import nutrunner_observer
 
 
 @pytest.fixture(scope="module")

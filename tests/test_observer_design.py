@@ -7,9 +7,9 @@ import pytest
 
 from empc.models.nutrunner import design_matrices
 from empc.observer.design import MeasurementSpec, ModeSpec, ResetSpec, design_observer
-from empc.observer.nutrunner import nutrunner_observer
+from empc.models.nutrunner.observer import nutrunner_observer
 from empc.observer.reference import STATUS, FloatObserver
-from empc.observer.scenario import run_nutrunner
+from empc.models.nutrunner.observer_scenario import run_nutrunner
 
 
 @pytest.fixture(scope="module")

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from empc import baselines as bl
+from empc.models.nutrunner import baselines as bl
 from empc.config import parse_config
 from empc.models import nutrunner as nr
-from empc.params import NUTRUNNER_PARAMETERS as P
+from empc.models.nutrunner.params import NUTRUNNER_PARAMETERS as P
 from empc.sim import Sensor, simulate
 
 

@@ -3,9 +3,9 @@
 * :mod:`.design` — the design (DARE per mode, resets as affine maps), frozen dataclasses;
 * :mod:`.reference` — the float runtime (float64 reference, float32 variant);
 * :mod:`.fixed` — Q-formats, quantised affine operators, the bit-exact model of the C;
-* :mod:`.analysis` — the fixed-vs-float error bound and the overflow analysis;
-* :mod:`.nutrunner` — the nutrunner's observer (one caller of the generic design);
-* :mod:`.scenario` — closed-loop nutrunner runs and replay, for tests and benchmarks.
+* :mod:`.analysis` — the fixed-vs-float error bound and the overflow analysis.
+
+A plant model's observer defaults live with the model (:mod:`empc.models`).
 """
 
 from .design import (MeasurementSpec, ModeSpec, ObserverDesign, ObserverMode, ObserverReset,

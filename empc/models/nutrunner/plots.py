@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .sim import Trajectory
+from ...sim import Trajectory
 
 __all__ = ["plot_nutrunner_run"]
 

@@ -19,8 +19,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import NUTRUNNER_PARAMETERS, ParameterTable
-from .sim import Sample
+from ...params import ParameterTable
+from ...sim import Sample
+from .params import NUTRUNNER_PARAMETERS
 
 __all__ = ["SpeedPI", "ConstantCurrent", "TwoStep", "CrudeSpeedPI", "SpeedThenBrake", "ShutoffPI",
            "TightenThenShutoff", "shutoff_pi_gain_limit"]
@@ -284,8 +285,8 @@ def run_speed_then_brake(switch_angle: float, p: ParameterTable = NUTRUNNER_PARA
     checked every ``Ts`` (default 25 µs) so that the switch angle is resolved finely (at
     0.25 ms the joint turns 0.026 rad ≈ 1.6 Nm of joint torque per sample at 1000 rpm).
     """
-    from .models import nutrunner as nr
-    from .sim import simulate
+    from ...sim import simulate
+    from . import plant as nr
 
     class _UntilStop(SpeedThenBrake):
         def step(self, s: Sample) -> float:

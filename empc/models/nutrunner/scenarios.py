@@ -12,11 +12,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...config import Config
+from ...params import ParameterTable
+from ...sim import Controller, Sensor, Trajectory, simulate
 from . import baselines as bl
-from .config import Config
 from .metrics import nutrunner_metrics
-from .params import ParameterTable
-from .sim import Controller, Sensor, Trajectory, simulate
 
 __all__ = ["Scenario", "ScenarioResult", "SCENARIOS", "DEFAULT_SCENARIO", "run_scenario",
            "calibrate_preload", "scenario_names"]
@@ -105,7 +105,7 @@ def scenario_names() -> tuple[str, ...]:
 
 def _simulate(cfg: Config, sc: Scenario, p: ParameterTable, operator: str, preload: float,
               seed: int) -> Trajectory:
-    from .models import nutrunner as nr
+    from . import plant as nr
 
     plant = nr.build_plant(p, operator, preload)
     sensor = (Sensor(cfg.sensor.outputs, 0.0, (), cfg.sensor.quantum) if sc.ideal_sensor

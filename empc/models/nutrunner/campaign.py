@@ -15,12 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .build import BuildResult, controller_parts, python_controller
-from .config import Config
+from ...build import BuildResult, controller_parts, python_controller
+from ...config import Config
+from ...sim import Sensor, Trajectory, simulate
+from . import plant as nr
 from .metrics import nutrunner_metrics
-from .models import nutrunner as nr
 from .scenarios import run_scenario
-from .sim import Sensor, Trajectory, simulate
 
 __all__ = ["RunSummary", "Campaign", "compile_controller", "run_mpc", "monte_carlo", "robustness",
            "run_campaign", "summarise", "METRICS"]
@@ -57,8 +57,8 @@ def summarise(label: str, runs: list[dict]) -> RunSummary:
 
 def compile_controller(cfg: Config, res: BuildResult, workdir=None):
     """The build's C controller compiled through cffi (:func:`empc.cosim.build_c_controller`)."""
-    from .codegen.controller import controller_cdef
-    from .cosim import build_c_controller
+    from ...codegen.controller import controller_cdef
+    from ...cosim import build_c_controller
 
     if res.out_dir is None:
         raise ValueError("res: the build was not written to a folder")

@@ -23,8 +23,9 @@ import math
 
 import numpy as np
 
-from .params import NUTRUNNER_PARAMETERS, ParameterTable
-from .sim import Trajectory
+from ...params import ParameterTable
+from ...sim import Trajectory
+from .params import NUTRUNNER_PARAMETERS
 
 __all__ = ["nutrunner_metrics", "METRIC_UNITS"]
 

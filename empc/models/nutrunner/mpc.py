@@ -43,10 +43,11 @@ Scales (θ_phys = scale·θ_scaled) follow the benchmark: i 80, φ 66, ω 6000, 
 
 from __future__ import annotations
 
-from ..discretise import DiscreteModel, discretise
-from ..mpc import Bound, Input, Interval, LinearSignal, MPCSpec, Slack, Track
-from ..params import NUTRUNNER_PARAMETERS, ParameterTable
-from .nutrunner import design_matrices, tool_speed_to_omega
+from ...discretise import DiscreteModel, discretise
+from ...mpc import Bound, Input, Interval, LinearSignal, MPCSpec, Slack, Track
+from ...params import ParameterTable
+from .params import NUTRUNNER_PARAMETERS
+from .plant import design_matrices, tool_speed_to_omega
 
 __all__ = ["HP60_OMEGA_STEPS", "design_model", "tightening_spec", "rundown_spec",
            "tightening_box", "rundown_box", "spring_torque", "parameter_set"]

@@ -42,8 +42,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..hybrid import HybridPlant, LinearCondition, Mode, Monitor, TimerCondition, Transition
-from ..params import NUTRUNNER_PARAMETERS, ParameterTable
+from ...hybrid import HybridPlant, LinearCondition, Mode, Monitor, TimerCondition, Transition
+from ...params import ParameterTable
+from .params import NUTRUNNER_PARAMETERS
 
 __all__ = [
     "STATE_NAMES", "S_STATE_NAMES", "OUTPUT_NAMES", "INPUT_NAMES", "UNITS", "OPERATORS",
@@ -318,7 +319,7 @@ def sensor(p: ParameterTable = NUTRUNNER_PARAMETERS,
     1 ms delay, white noise σ = (0.5 A, 2 rad/s, 0.2 Nm, 2 rad/s²) on ``[i, ω, T_t, ψ̈]``,
     and the encoder angle φ quantised to 2π/8000 (no additive noise).
     """
-    from ..sim import Sensor
+    from ...sim import Sensor
 
     v = p.v
     std = {"i": v.sigma_i, "omega": v.sigma_omega, "T_t": v.sigma_T, "psi_ddot": v.sigma_psiddot, "phi": 0.0}
