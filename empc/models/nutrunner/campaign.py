@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...build import BuildResult, controller_parts, python_controller
+from ...build import BuildResult, python_controller
+from ...cosim import compile_controller
 from ...config import Config
 from ...sim import Sensor, Trajectory, simulate
 from . import plant as nr
@@ -53,20 +54,6 @@ def summarise(label: str, runs: list[dict]) -> RunSummary:
         lo[k] = float(v.min()) if v.size else math.nan
         hi[k] = float(v.max()) if v.size else math.nan
     return RunSummary(label, len(runs), mean, std, lo, hi)
-
-
-def compile_controller(cfg: Config, res: BuildResult, workdir=None):
-    """The build's C controller compiled through cffi (:func:`empc.cosim.build_c_controller`)."""
-    from ...codegen.controller import controller_cdef
-    from ...cosim import build_c_controller
-
-    if res.out_dir is None:
-        raise ValueError("res: the build was not written to a folder")
-    phases, switches, initial = controller_parts(cfg, res.designs, res.trees, res.fixed)
-    cdef = controller_cdef(cfg.name, phases, switches, res.observer, cfg.Ts, cfg.sensor.outputs,
-                           cfg.plant.input_names, initial)
-    return build_c_controller(res.out_dir, cdef, cfg.name, len(cfg.sensor.outputs),
-                              len(cfg.plant.input_names), tuple(p.name for p in phases), workdir)
 
 
 def run_mpc(cfg: Config, controller, plant_params=None, operator: str = "slack_then_stiff",
