@@ -25,9 +25,9 @@ set(EMPC_CONTROLLER_DIR "${CMAKE_CURRENT_SOURCE_DIR}/generated/nutrunner" CACHE 
     "folder written by empc build")
 
 # --- the runtime, compiled and tested on its own --------------------------------------------
-file(GLOB EMPC_RUNTIME_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/c_runtime/*.c")
+file(GLOB EMPC_RUNTIME_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/empc/c_runtime/*.c")
 add_library(empc_runtime STATIC ${EMPC_RUNTIME_SOURCES})
-target_include_directories(empc_runtime PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/c_runtime")
+target_include_directories(empc_runtime PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}/empc/c_runtime")
 if(NOT CMAKE_CROSSCOMPILING)
   target_link_libraries(empc_runtime PUBLIC m)
 endif()

@@ -276,3 +276,50 @@ def test_registry_refuses_bad_and_duplicate_models(toy):
     with pytest.raises(KeyError, match="unknown model 'nope'"):
         models.get_model("nope")
     assert "toy_cart" in models.model_names() and "linear" in models.model_names()
+
+
+# ----------------------------------------------------------------------------- packaging
+
+def test_no_symlink_is_tracked():
+    """The package data (templates, C runtime) are real folders inside empc/: a checkout
+    without symlink support gets the same tree."""
+    import subprocess
+    out = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-s"], capture_output=True, text=True)
+    if out.returncode != 0:
+        pytest.skip("not a git checkout")
+    links = [l.split("\t", 1)[1] for l in out.stdout.splitlines() if l.startswith("120000")]
+    assert not links, links
+
+
+def test_the_packaged_default_config_is_the_example():
+    """``empc/data/nutrunner.toml`` (package data, the default config) is a real file, kept
+    identical to ``examples/nutrunner.toml``."""
+    assert (PKG / "data" / "nutrunner.toml").read_bytes() == (ROOT / "examples" / "nutrunner.toml").read_bytes()
+
+
+def test_the_wheel_carries_templates_and_runtime_and_renders_from_them(tmp_path):
+    import subprocess
+    import sys
+    import zipfile
+
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w",
+                        str(tmp_path / "whl")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    whl = next((tmp_path / "whl").glob("empc-*.whl"))
+    names = set(zipfile.ZipFile(whl).namelist())
+    for n in ("empc/templates/law.h.j2", "empc/templates/controller.c.j2", "empc/c_runtime/empc_types.h",
+              "empc/c_runtime/empc_observer.c", "empc/c_runtime/host/empc_mpqp_kernel.c",
+              "empc/models/nutrunner/model.py", "empc/data/nutrunner.toml"):
+        assert n in names, n
+    # unpacked on its own (no checkout on the path), it finds its data and renders a header
+    site = tmp_path / "site"
+    zipfile.ZipFile(whl).extractall(site)
+    code = ("import empc, empc.runtime as rt, empc.codegen.render as r;"
+            "assert str(site) in empc.__file__, empc.__file__;"
+            "t = r.environment().get_template('law.h.j2');"
+            "print(rt.STATUS_FALLBACK, rt.CTL_MAX_THETA, len(r.runtime_sources(['empc_types.h'])))")
+    env = {k: v for k, v in __import__("os").environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run([sys.executable, "-c", f"site = {str(site)!r}; " + code], capture_output=True,
+                       text=True, cwd=tmp_path, env={**env, "PYTHONPATH": str(site)})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["64", "48", "1"]

@@ -25,16 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
+from ..runtime import RUNTIME_DIR
+
 __all__ = [
     "TEMPLATE_DIR", "RUNTIME_DIR", "environment", "c_float32", "c_double", "c_int", "c_ident",
     "canonical_json", "input_hash", "banner", "runtime_sources", "write_directory",
 ]
 
 _PKG = Path(__file__).resolve().parent.parent
-#: ``templates/`` (inside the package through a link, so an installed wheel has it too).
+#: ``empc/templates/`` (package data: an installed wheel has it).
 TEMPLATE_DIR = _PKG / "templates"
-#: ``c_runtime/``.
-RUNTIME_DIR = _PKG / "c_runtime"
 
 
 def c_float32(v) -> str:

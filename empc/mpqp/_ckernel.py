@@ -33,7 +33,7 @@ from pathlib import Path
 
 __all__ = ["load", "load_error", "SOURCE"]
 
-#: the kernel's C source (in the package through the ``empc/c_runtime`` link)
+#: the kernel's C source (``empc/c_runtime/host``, package data)
 SOURCE = Path(__file__).resolve().parents[1] / "c_runtime" / "host" / "empc_mpqp_kernel.c"
 
 # pointers are declared void * so that ``ffi.from_buffer(array)`` (the cheapest way to
