@@ -21,9 +21,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _docs import write_section  # noqa: E402
 
 from empc.build import build  # noqa: E402
-from empc.campaign import run_campaign  # noqa: E402
+from empc.models.nutrunner.campaign import run_campaign  # noqa: E402
 from empc.config import load_config  # noqa: E402
-from empc.report import markdown_tables  # noqa: E402
+from empc.models.nutrunner.report import markdown_tables  # noqa: E402
 
 
 def main() -> None:

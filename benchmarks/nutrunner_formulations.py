@@ -18,8 +18,9 @@ from pathlib import Path
 
 from empc.build import design_phase, python_controller, PhaseDesign
 from empc.config import load_config
-from empc.metrics import nutrunner_metrics
-from empc.models import nutrunner as nr, nutrunner_mpc as nm
+from empc.models.nutrunner.metrics import nutrunner_metrics
+from empc.models import nutrunner as nr
+from empc.models.nutrunner import mpc as nm
 from empc.mpc import Bound, LinearSignal, MPCSpec, Slack, Track, Interval, condense
 from empc.mpqp import solve
 from empc.sim import simulate

@@ -30,9 +30,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from empc.observer.analysis import error_bound  # noqa: E402
 from empc.observer.fixed import FixedObserver  # noqa: E402
-from empc.observer.nutrunner import nutrunner_observer  # noqa: E402
+from empc.models.nutrunner.observer import nutrunner_observer  # noqa: E402
 from empc.observer.reference import FloatObserver  # noqa: E402
-from empc.observer.scenario import replay, run_nutrunner  # noqa: E402
+from empc.models.nutrunner.observer_scenario import replay, run_nutrunner  # noqa: E402
 
 RUNS = (
     ("script, slack→stiff", dict(seed=11)),
@@ -74,7 +74,8 @@ def main(argv=None) -> int:
     design = nutrunner_observer()
     clib = None
     if not args.no_c:
-        from empc.observer.cbuild import CObserver, CompilerNotFound, build_c_observer
+        from empc.cosim import CObserver, build_c_observer
+        from empc.toolchain import CompilerNotFound
         try:
             clib = build_c_observer(design, tempfile.mkdtemp(prefix="empc_obs_bench_"))
         except CompilerNotFound as exc:

@@ -17,9 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from empc.baselines import TwoStep
+from empc.models.nutrunner.baselines import TwoStep
 from empc.models import nutrunner as nr
-from empc.params import NUTRUNNER_PARAMETERS as P
+from empc.models.nutrunner.params import NUTRUNNER_PARAMETERS as P
 from empc.sim import ModeStacks, simulate
 
 SECTION = "## Hybrid plant simulator"
