@@ -96,17 +96,23 @@ def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False,
         raise BuildError(f"controller.phases.{phase.name}: the mpQP solver stopped at {limit} with "
                          f"{len(sol.regions)} regions; the partition is incomplete. Shorten the horizon, "
                          f"use fewer moves or fewer constrained steps, or raise the budget.")
-    doubts = [str(w.message) for w in caught if "could not be resolved" in str(w.message) or "gap" in str(w.message)]
-    if doubts:
+    # recorded in build.json (solver_warnings): what the solver said about unresolved pieces
+    doubts = tuple(str(w.message) for w in caught if "could not be resolved" in str(w.message))
+    # whether to verify is decided by the solver's own count, not by a message's text (a
+    # partition whose stats lack the count is verified too)
+    unresolved = sol.stats.get("unresolved_facets") if isinstance(sol.stats, dict) else None
+    if unresolved is None or unresolved > 0:
         # The solver could not settle some facet pieces numerically: check the partition
         # against an independent online QP solver before accepting it.
         from .mpqp import verify
         rep = verify(cmpc.mpqp, sol, n_samples=verify_samples, seed=0)
         if rep.n_uncovered > 0 or rep.max_rel_error > 1e-6:
-            raise BuildError(f"controller.phases.{phase.name}: {doubts[0]}; verification found "
+            what = (f"{unresolved} facet pieces could not be resolved numerically" if unresolved
+                     else "the solver reported no count of unresolved facet pieces")
+            raise BuildError(f"controller.phases.{phase.name}: {what}; verification found "
                              f"{rep.n_uncovered} uncovered feasible samples of {rep.n_feasible} and a "
                              f"relative error of {rep.max_rel_error:.2g}")
-    return PhaseDesign(phase, model, cmpc, sol, seconds, tuple(doubts))
+    return PhaseDesign(phase, model, cmpc, sol, seconds, doubts)
 
 
 def design_phases(cfg: Config, progress: bool = False) -> tuple[PhaseDesign, ...]:
