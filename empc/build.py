@@ -10,8 +10,11 @@ Stages (each a plain function over frozen dataclasses):
    and build the point-location tree (:mod:`empc.explicit`), within the byte budget;
 3. :func:`design_controller_observer` — one steady-state Kalman mode per phase, with the
    measurement delay and the switches' resets (:mod:`empc.observer`);
-4. :func:`build` — render the C (:mod:`empc.codegen.controller`), a ``build.json``
-   description, and write the folder atomically: a failed build leaves no output.
+4. :func:`build` — collect the frozen controller description
+   (:func:`empc.description.describe_controller`: per phase the law tables and formats, the
+   switches, the observer's quantised tables, the runtime limits), render it
+   (:func:`empc.codegen.controller.render_description`), serialise it as ``build.json`` and
+   write the folder atomically: a failed build leaves no output.
 """
 
 from __future__ import annotations
@@ -228,6 +231,9 @@ class BuildResult:
         Wall time of the build.
     fixed : tuple of FixedLaw or None
         The Q31 tables per phase (``law_format = "q31"``).
+    controller : ControllerDescription
+        The frozen description that was rendered (:mod:`empc.description`); ``description``
+        is its serialisation.
     """
 
     out_dir: object
@@ -238,6 +244,7 @@ class BuildResult:
     description: dict
     seconds: float
     fixed: tuple | None = None
+    controller: object = None
 
 
 def controller_parts(cfg: Config, designs, trees, fixed=None):
@@ -257,9 +264,9 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
     """Run every stage and write the controller folder ``out_dir`` (``None``: do not write)."""
     import json
 
-    from .codegen.controller import render_controller
+    from .codegen.controller import render_description
     from .codegen.render import canonical_json
-    from . import __version__
+    from .description import describe_controller
 
     t0 = time.perf_counter()
     designs = design_phases(cfg, progress)
@@ -274,32 +281,12 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
         raise BuildError(f"controller.max_table_bytes = {cfg.controller.max_table_bytes}: the laws need "
                          f"{total} bytes of tables")
     observer = design_controller_observer(cfg, designs)
-    phases, switches, initial = controller_parts(cfg, designs, trees, fixed)
     try:
-        files = render_controller(cfg.name, phases, switches, observer, cfg.Ts, cfg.sensor.outputs,
-                                  cfg.plant.input_names, initial)
+        controller = describe_controller(cfg, designs, trees, fixed, observer)
+        files = render_description(controller)
     except ValueError as exc:
         raise BuildError(f"code generation: {exc}") from None
-    desc = {
-        "empc_version": __version__, "name": cfg.name, "config_sha256": cfg.digest, "Ts": cfg.Ts,
-        "measured": list(cfg.sensor.outputs), "delay_samples": int(round(cfg.sensor.delay / cfg.Ts)),
-        "inputs": list(cfg.plant.input_names), "initial_phase": cfg.controller.initial,
-        "phases": [{
-            "name": d.spec.name, "model": d.spec.model, "operator": d.spec.operator,
-            "theta": list(d.cmpc.theta_names), "references": list(d.spec.references),
-            "mpqp_size": {"p": d.cmpc.sizes[0], "n": d.cmpc.sizes[1], "m": d.cmpc.sizes[2]},
-            "regions": t.stats.n_regions, "unique_laws": t.stats.n_laws, "tree_depth": t.stats.depth,
-            "tree_nodes": t.stats.n_nodes, "hyperplanes": t.stats.n_planes,
-            "table_bytes": t.stats.bytes_q31 if q31 else t.stats.bytes_f32,
-            "law_format": cfg.controller.law_format,
-            **({"q31_error_bound": [float(b) for b in f.bound]} if f is not None else {}),
-            "worst_case_macs": t.stats.macs, "solver_warnings": list(d.warnings),
-        } for d, t, f in zip(designs, trees, fixed or (None,) * len(trees))],
-        "switches": [{"name": s.name, "from": s.source, "to": s.target,
-                      "guard": [c.text for c in s.conditions]} for s in cfg.controller.switches],
-        "table_bytes_total": total,
-        "files": sorted(files),
-    }
+    desc = controller.to_json(files)
     files = dict(files)
     files["build.json"] = json.dumps(json.loads(canonical_json(desc)), indent=2, sort_keys=True) + "\n"
     out = None
@@ -307,4 +294,4 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
         from .codegen.render import write_directory
         out = write_directory(out_dir, files)
     seconds = time.perf_counter() - t0
-    return BuildResult(out, designs, trees, observer, files, desc, seconds, fixed)
+    return BuildResult(out, designs, trees, observer, files, desc, seconds, fixed, controller)

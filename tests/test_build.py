@@ -181,6 +181,31 @@ def test_build_description(built):
     assert doc["table_bytes_total"] <= 256 * 1024 and doc["delay_samples"] == 4
 
 
+def test_build_json_is_the_serialised_controller_description(built):
+    """Design hands rendering one frozen description; build.json is its serialisation."""
+    import dataclasses
+
+    from empc.codegen.controller import render_description
+    from empc.observer import quantise_design
+    cfg, res = built
+    d = res.controller
+    doc = json.loads((res.out_dir / "build.json").read_text())
+    assert json.loads(json.dumps(d.to_json(set(res.files) - {"build.json"}))) == doc
+    assert [p.name for p in d.phases] == [p["name"] for p in doc["phases"]] and d.initial == 0
+    assert d.table_bytes_total == doc["table_bytes_total"]
+    assert dict(d.limits) == {"EMPC_CTL_MAX_X": 32, "EMPC_CTL_MAX_U": 4, "EMPC_CTL_MAX_THETA": 48,
+                              "EMPC_OBS_MAX_DELAY": 32}
+    # the observer's quantised tables are made by design, not while rendering
+    q = quantise_design(res.observer)
+    assert [m.x_exp for m in d.observer_tables.modes] == [m.x_exp for m in q.modes]
+    assert d.observer_tables.y_exp == q.y_exp
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        d.Ts = 1.0
+    # rendering only formats it: the same description gives the same files
+    files = render_description(d)
+    assert all(files[k] == res.files[k] for k in files)
+
+
 def test_compiled_controller_closes_the_loop(built, tmp_path):
     """Observer + supervisor + four explicit laws, compiled, against the hybrid plant with the
     1 ms delay and sensor noise (slack operator stiffening at t_snug + 120 ms)."""

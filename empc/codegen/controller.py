@@ -29,8 +29,8 @@ from .law import render_law
 from .observer import observer_cdef, render_observer
 from .render import banner, c_float32, c_ident, environment, runtime_sources
 
-__all__ = ["ControllerPhase", "ControllerSwitch", "render_controller", "controller_cdef",
-           "RUNTIME_FILES", "OP_CODES"]
+__all__ = ["ControllerPhase", "ControllerSwitch", "render_controller", "render_description",
+           "controller_cdef", "RUNTIME_FILES", "OP_CODES"]
 
 RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "empc_law.c",
                  "empc_observer.h", "empc_observer.c", "empc_supervisor.h", "empc_supervisor.c",
@@ -117,11 +117,12 @@ def _context(name, phases, switches, observer, Ts, y_names, u_names, initial):
 
 
 def render_controller(name: str, phases: Sequence[ControllerPhase], switches: Sequence[ControllerSwitch],
-                      observer: ObserverDesign, Ts: float, y_names, u_names, initial: int = 0
-                      ) -> dict[str, str]:
+                      observer: ObserverDesign, Ts: float, y_names, u_names, initial: int = 0,
+                      observer_tables=None) -> dict[str, str]:
     """Render every file of the controller folder; returns ``{file name: text}``.
 
-    Deterministic: the same inputs give byte-identical files.
+    ``observer_tables`` are the observer's quantised tables (:class:`empc.observer.FixedTables`;
+    ``None``: quantised here). Deterministic: the same inputs give byte-identical files.
     """
     c_ident(name, "name")
     files: dict[str, str] = {}
@@ -132,7 +133,7 @@ def render_controller(name: str, phases: Sequence[ControllerPhase], switches: Se
                                     with_runtime=False))
         else:
             files.update(render_law(p.tree, f"{name}_{p.name}", with_runtime=False))
-    files.update(render_observer(observer, with_runtime=False))
+    files.update(render_observer(observer, observer_tables, with_runtime=False))
     ctx = _context(name, phases, switches, observer, Ts, y_names, u_names, initial)
     env = environment()
     files[f"{name}.h"] = env.get_template("controller.h.j2").render(**ctx)
@@ -141,6 +142,14 @@ def render_controller(name: str, phases: Sequence[ControllerPhase], switches: Se
     sources = sorted(f for f in files if f.endswith(".c"))
     files["CMakeSources.txt"] = "\n".join(sources) + "\n"
     return files
+
+
+def render_description(desc) -> dict[str, str]:
+    """Render a :class:`empc.description.ControllerDescription` (the frozen output of design)."""
+    phases = [ControllerPhase(p.name, p.nx, p.references, p.tree, p.fixed) for p in desc.phases]
+    switches = [ControllerSwitch(s.name, s.source, s.target, s.conditions) for s in desc.switches]
+    return render_controller(desc.name, phases, switches, desc.observer, desc.Ts, desc.measured,
+                             desc.inputs, desc.initial, desc.observer_tables)
 
 
 def controller_cdef(name: str, phases, switches, observer, Ts, y_names, u_names, initial: int = 0) -> str:
