@@ -99,3 +99,44 @@ def test_unreadable_and_malformed_files(tmp_path):
 def test_sampling_overrides_reach_the_parameter_table():
     cfg = parse_config('[plant]\nmodel="nutrunner"\n[sampling]\nTs=0.5e-3\n[sensor]\ndelay=0.5e-3\n')
     assert cfg.params.value("Ts") == 0.5e-3 and cfg.params.value("delay") == 0.5e-3
+
+
+LINEAR_CTL = LINEAR + '''
+[controller]
+initial_phase = "a"
+[controller.phases.a]
+model = "a"
+observer = { Qw = [1e-6, 1e-4], x_range = [4.0, 4.0] }
+[controller.phases.a.mpc]
+Hp = 3
+inputs = [ { name = "u", lower = -1.0, upper = 1.0, R = 0.1 } ]
+box = { p = [-2.0, 2.0], v = [-2.0, 2.0] }
+tracks = [ { signal = "y", weight = 1.0 } ]
+'''
+
+
+def test_linear_measurement_ranges_are_a_config_key():
+    """A linear plant has no default measurement range: with a controller the config must give
+    sensor.range (never a silent ±1e6)."""
+    with pytest.raises(ConfigError, match=r"sensor.range.y: missing \(the observer's valid measurement range"):
+        parse_config(LINEAR_CTL)
+    cfg = parse_config(LINEAR_CTL + "\n[sensor]\nrange = { y = [-3.0, 3.5] }\n")
+    assert cfg.sensor_range == ((-3.0, 3.5),) and cfg.plant_model.name == "linear"
+    for bad, msg in (("{ y = [3.0, -3.0] }", r"sensor.range.y: needs lo < hi"),
+                     ("{ y = [1.0] }", r"sensor.range.y: must be \[lo, hi\]"),
+                     ("{ z = [0.0, 1.0] }", r"sensor.range.z: 'z' is not a measured output"),
+                     ("{ y = [0.0, nan] }", r"sensor.range.y\[1\]: must be finite")):
+        with pytest.raises(ConfigError, match=msg):
+            parse_config(LINEAR_CTL + f"\n[sensor]\nrange = {bad}\n")
+    # without a controller the range is optional (simulation only)
+    assert parse_config(LINEAR).sensor_range is None
+    # a phase without observer keys names the missing key and the model
+    with pytest.raises(ConfigError, match=r"controller.phases.a.observer.Qw: missing \(plant.model = 'linear' has no default\)"):
+        parse_config(LINEAR_CTL.replace("observer = { Qw = [1e-6, 1e-4], x_range = [4.0, 4.0] }\n", ""))
+
+
+def test_the_reference_model_gives_its_measurement_ranges():
+    cfg = load_config()
+    assert cfg.plant_model.name == "nutrunner"
+    assert cfg.sensor_range == ((-100.0, 100.0), (-8000.0, 8000.0), (-120.0, 120.0), (-1000.0, 1000.0),
+                                (-1000.0, 1000.0))
