@@ -53,7 +53,7 @@ class PhaseDesign:
     solve_seconds : float
         Wall time of the mpQP solve.
     warnings : tuple of str
-        Numerical doubts the solver reported (then checked by verification).
+        Warnings the solver issued on a certified partition (kept in the build report).
     """
 
     spec: PhaseSpec
@@ -64,14 +64,12 @@ class PhaseDesign:
     warnings: tuple[str, ...] = ()
 
 
-def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False,
-                 verify_samples: int = 4000) -> PhaseDesign:
+def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> PhaseDesign:
     """Stage 1 for one phase (see the module docstring).
 
-    When the solver reports facet pieces it could not resolve numerically, the partition is
-    verified on ``verify_samples`` random parameters against an online QP solver
-    (:func:`empc.mpqp.verify`); any uncovered feasible sample or a relative error above 1e-6
-    fails the build.
+    A partition the solver does not certify (``sol.complete`` false: stopped at a budget,
+    or ``sol.certificate`` failed) fails the build with the solver's reason (this replaced a
+    sampled check that ran when a warning's text mentioned unresolved facets).
     """
     ctl = cfg.controller
     A, B, C, D, names = phase_model(cfg.model, cfg.plant, cfg.params, phase.model, phase.operator,
@@ -89,23 +87,19 @@ def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False,
         except ValueError as exc:
             raise BuildError(f"controller.phases.{phase.name}: the mpQP cannot be solved: {exc}") from None
     seconds = time.perf_counter() - t0
-    status = getattr(sol, "status", "complete")
-    if status != "complete":
+    status = sol.status
+    if status in ("max_regions", "time_limit"):
         limit = {"max_regions": f"controller.max_regions = {ctl.max_regions}",
-                 "time_limit": f"controller.time_limit = {ctl.time_limit:g} s"}.get(status, status)
+                 "time_limit": f"controller.time_limit = {ctl.time_limit:g} s"}[status]
         raise BuildError(f"controller.phases.{phase.name}: the mpQP solver stopped at {limit} with "
                          f"{len(sol.regions)} regions; the partition is incomplete. Shorten the horizon, "
                          f"use fewer moves or fewer constrained steps, or raise the budget.")
-    doubts = [str(w.message) for w in caught if "could not be resolved" in str(w.message) or "gap" in str(w.message)]
-    if doubts:
-        # The solver could not settle some facet pieces numerically: check the partition
-        # against an independent online QP solver before accepting it.
-        from .mpqp import verify
-        rep = verify(cmpc.mpqp, sol, n_samples=verify_samples, seed=0)
-        if rep.n_uncovered > 0 or rep.max_rel_error > 1e-6:
-            raise BuildError(f"controller.phases.{phase.name}: {doubts[0]}; verification found "
-                             f"{rep.n_uncovered} uncovered feasible samples of {rep.n_feasible} and a "
-                             f"relative error of {rep.max_rel_error:.2g}")
+    if not sol.complete:
+        # the solver's certificate (sol.certificate) failed: refuse, naming what failed
+        reason = (sol.certificate or {}).get("reason", status)
+        raise BuildError(f"controller.phases.{phase.name}: the mpQP partition is not certified "
+                         f"({status}): {reason}")
+    doubts = [str(w.message) for w in caught]
     return PhaseDesign(phase, model, cmpc, sol, seconds, tuple(doubts))
 
 

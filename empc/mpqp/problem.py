@@ -5,7 +5,8 @@ An mpQP is
 .. math::
 
     \\min_z \\tfrac12 z^\\top H z + (f + F\\theta)^\\top z
-    \\quad\\text{s.t.}\\quad A z \\le b + B\\theta,
+    \\quad\\text{s.t.}\\quad A z \\le b + B\\theta,\\quad
+    A_{eq} z = b_{eq} + B_{eq}\\theta,
     \\qquad \\theta_{\\min} \\le \\theta \\le \\theta_{\\max}.
 """
 
@@ -40,7 +41,7 @@ class MPQP:
     .. math::
 
         z^*(\\theta) = \\arg\\min_z \\tfrac12 z^\\top H z + (f + F\\theta)^\\top z
-        \\quad\\text{s.t.}\\quad A z \\le b + B\\theta,
+        \\quad\\text{s.t.}\\quad A z \\le b + B\\theta,\\quad A_{eq} z = b_{eq} + B_{eq}\\theta,
 
     for parameters in the box :math:`\\theta_{\\min} \\le \\theta \\le \\theta_{\\max}`.
 
@@ -57,6 +58,16 @@ class MPQP:
     B : (m, p) array
     theta_min, theta_max : (p,) arrays
         Parameter box, ``theta_min < theta_max`` element-wise.
+    name : str, optional
+    Aeq : (q, n) array, optional
+        Equality constraints ``Aeq z = beq + Beq θ`` in the notation of ``A z <= b + B θ``
+        (default: none).  :func:`empc.mpqp.solve` eliminates them exactly (particular
+        solution plus an orthonormal null-space basis, see ``docs/mpqp.md`` §1); the laws it
+        returns are for the original ``z``.  Linearly dependent rows are allowed if they are
+        consistent.
+    beq : (q,) array, optional
+    Beq : (q, p) array, optional
+        Default zeros when ``Aeq`` is given.
 
     Raises
     ------
@@ -74,6 +85,9 @@ class MPQP:
     theta_min: np.ndarray
     theta_max: np.ndarray
     name: str = field(default="", compare=False)
+    Aeq: np.ndarray | None = None
+    beq: np.ndarray | None = None
+    Beq: np.ndarray | None = None
 
     def __post_init__(self):
         H = _as_array("H", self.H, 2)
@@ -113,7 +127,21 @@ class MPQP:
         B = _as_array("B", np.reshape(self.B, (-1, p)) if np.size(self.B) == 0 else self.B, 2)
         if B.shape != (m, p):
             raise ValueError(f"B must have shape ({m}, {p}), got {B.shape}")
-        for k, v in dict(H=H, f=f, F=F, A=A, b=b, B=B, theta_min=tmin, theta_max=tmax).items():
+        if self.Aeq is None and (self.beq is not None or self.Beq is not None):
+            raise ValueError("beq/Beq given without Aeq")
+        Aeq = _as_array("Aeq", np.zeros((0, n)) if self.Aeq is None or np.size(self.Aeq) == 0
+                        else self.Aeq, 2)
+        if Aeq.shape[1] != n:
+            raise ValueError(f"Aeq must have {n} columns, got shape {Aeq.shape}")
+        q = Aeq.shape[0]
+        beq = _as_array("beq", np.zeros(q) if self.beq is None or q == 0 else self.beq, 1)
+        if beq.shape != (q,):
+            raise ValueError(f"beq must have shape ({q},), got {beq.shape}")
+        Beq = _as_array("Beq", np.zeros((q, p)) if self.Beq is None or q == 0 else self.Beq, 2)
+        if Beq.shape != (q, p):
+            raise ValueError(f"Beq must have shape ({q}, {p}), got {Beq.shape}")
+        for k, v in dict(H=H, f=f, F=F, A=A, b=b, B=B, theta_min=tmin, theta_max=tmax,
+                         Aeq=Aeq, beq=beq, Beq=Beq).items():
             object.__setattr__(self, k, v)
 
     @property
@@ -127,14 +155,22 @@ class MPQP:
         return self.A.shape[0]
 
     @property
+    def meq(self) -> int:
+        """Number of equality constraints."""
+        return self.Aeq.shape[0]
+
+    @property
     def p(self) -> int:
         """Number of parameters."""
         return self.theta_min.shape[0]
 
     def arrays(self) -> dict:
-        """The eight defining arrays, by field name."""
-        return dict(H=self.H, f=self.f, F=self.F, A=self.A, b=self.b, B=self.B,
-                    theta_min=self.theta_min, theta_max=self.theta_max)
+        """The defining arrays, by field name (``Aeq, beq, Beq`` only when there are equalities)."""
+        d = dict(H=self.H, f=self.f, F=self.F, A=self.A, b=self.b, B=self.B,
+                 theta_min=self.theta_min, theta_max=self.theta_max)
+        if self.meq:
+            d.update(Aeq=self.Aeq, beq=self.beq, Beq=self.Beq)
+        return d
 
     def to_npz(self, path) -> None:
         """Write the problem to ``path`` (``numpy.savez_compressed``)."""
@@ -142,9 +178,10 @@ class MPQP:
 
 
 def load_npz(path, name: str | None = None) -> MPQP:
-    """Load an mpQP from an ``.npz`` holding ``H, f, F, A, b, B, theta_min, theta_max``.
+    """Load an mpQP from an ``.npz`` holding ``H, f, F, A, b, B, theta_min, theta_max``
+    (and optionally ``Aeq, beq, Beq``).
 
-    Extra entries (e.g. ``theta_scale``, ``z_scale``, ``note``) are ignored.
+    Other entries (e.g. ``theta_scale``, ``z_scale``, ``note``) are ignored.
 
     Parameters
     ----------
@@ -157,5 +194,6 @@ def load_npz(path, name: str | None = None) -> MPQP:
         missing = [k for k in ("H", "f", "F", "A", "b", "B", "theta_min", "theta_max") if k not in d.files]
         if missing:
             raise ValueError(f"{path}: missing arrays {missing}")
+        eq = {k: d[k] for k in ("Aeq", "beq", "Beq") if k in d.files}
         return MPQP(d["H"], d["f"], d["F"], d["A"], d["b"], d["B"], d["theta_min"], d["theta_max"],
-                    name=name if name is not None else path.stem)
+                    name=name if name is not None else path.stem, **eq)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -127,27 +128,36 @@ class MPQPSolution:
     regions : tuple of CriticalRegion
         The full-dimensional critical regions found (each optimal active set once).
     status : str
-        ``"complete"``, ``"max_regions"`` or ``"time_limit"``
-        (the last two mean the partition is partial).
+        ``"complete"`` (finished and certified), ``"uncertified"`` (finished, but the
+        certificate failed: ``certificate["reason"]`` says what and what to change),
+        ``"max_regions"`` or ``"time_limit"`` (the last two mean the partition is partial).
     stats : dict
         Counters (LPs, candidate active sets, seconds, ...).
+    certificate : dict, optional
+        What :func:`empc.mpqp.solve` proved (``docs/mpqp.md`` §8): ``certified``,
+        ``optimal_laws`` (every law satisfies the KKT conditions on its whole region),
+        ``covered`` (every facet piece resolved), ``max_violation``, ``unresolved_facets``,
+        ``thin_facet_pieces``, ``lps``, ``seconds``, ``reason``.
     """
 
     problem: MPQP
     regions: tuple
     status: str = "complete"
     stats: dict = field(default_factory=dict, compare=False)
+    certificate: dict | None = field(default=None, compare=False)
+
+    STATUSES = ("complete", "uncertified", "max_regions", "time_limit")
 
     def __post_init__(self):
         if not isinstance(self.problem, MPQP):
             raise ValueError(f"problem must be an MPQP, got {type(self.problem).__name__}")
         object.__setattr__(self, "regions", tuple(self.regions))
-        if self.status not in ("complete", "max_regions", "time_limit"):
-            raise ValueError(f"status must be 'complete', 'max_regions' or 'time_limit', got {self.status!r}")
+        if self.status not in self.STATUSES:
+            raise ValueError(f"status must be one of {self.STATUSES}, got {self.status!r}")
 
     @property
     def complete(self) -> bool:
-        """True when the exploration finished (no budget or time limit hit)."""
+        """True when the exploration finished and the partition is certified."""
         return self.status == "complete"
 
     def __len__(self):
@@ -262,6 +272,7 @@ class MPQPSolution:
             **{f"problem_{k}": v for k, v in self.problem.arrays().items()},
             problem_name=np.array(self.problem.name),
             status=np.array(self.status),
+            certificate=np.array(json.dumps(self.certificate, default=str)),
             E=cat("E", p), e=np.concatenate([r.e for r in R]) if R else np.zeros(0),
             E_count=np.array([r.E.shape[0] for r in R], dtype=np.int64),
             K=np.stack([r.K for r in R]) if R else np.zeros((0, n, p)),
@@ -278,7 +289,8 @@ class MPQPSolution:
         """Read a solution written by :meth:`to_npz`."""
         with np.load(path, allow_pickle=False) as d:
             prob = MPQP(**{k: d[f"problem_{k}"] for k in
-                           ("H", "f", "F", "A", "b", "B", "theta_min", "theta_max")},
+                           ("H", "f", "F", "A", "b", "B", "theta_min", "theta_max", "Aeq", "beq", "Beq")
+                           if f"problem_{k}" in d.files},
                         name=str(d["problem_name"]))
             es = np.concatenate([[0], np.cumsum(d["E_count"])])
             as_ = np.concatenate([[0], np.cumsum(d["active_count"])])
@@ -289,4 +301,5 @@ class MPQPSolution:
                     E=d["E"][es[i]:es[i + 1]], e=d["e"][es[i]:es[i + 1]], K=d["K"][i], k=d["k"][i],
                     L=d["L"][a0:a1], l=d["l"][a0:a1], active=tuple(d["active"][a0:a1].tolist()),
                     center=d["center"][i], radius=float(d["radius"][i])))
-            return cls(prob, tuple(regions), str(d["status"]))
+            cert = json.loads(str(d["certificate"])) if "certificate" in d.files else None
+            return cls(prob, tuple(regions), str(d["status"]), certificate=cert)

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import bisect
 import contextlib
+import dataclasses
 import time
 import warnings
 from collections import deque
@@ -47,19 +48,77 @@ from scipy.linalg.lapack import dpotrf as _dpotrf, dpotrs as _dpotrs
 
 from . import _blas
 from . import _ckernel
+from . import certify as _certify
 from . import lp as _lp
 from .problem import MPQP
+from .reduce import InfeasibleProblemError, LowerDimensionalFeasibleSetError, reduce_equalities
 from .solution import CriticalRegion, MPQPSolution
 
-__all__ = ["solve", "InfeasibleProblemError", "NotPositiveDefiniteError", "IncompleteSolutionWarning"]
-
-
-class InfeasibleProblemError(ValueError):
-    """The QP is infeasible for every θ in the box."""
+__all__ = ["solve", "InfeasibleProblemError", "NotPositiveDefiniteError", "IncompleteSolutionWarning",
+           "LowerDimensionalFeasibleSetError", "check_hessian"]
 
 
 class NotPositiveDefiniteError(ValueError):
-    """H is not (numerically) positive definite."""
+    """H is not (numerically) positive definite (on the null space of the equalities)."""
+
+
+#: positive definiteness: ``λ_min(H) > PD_TOL · λ_max(H)``
+PD_TOL = 1e-13
+#: the largest condition number ``λ_max/λ_min`` of ``H + regularize·max|H|·I`` that is
+#: accepted: the laws' round-off grows with it (``tests/test_mpqp_trust.py``: a rank-3 H of
+#: size 5 regularised to cond 1.9e10 misses the certificate by 1.4x, at 1.9e9 it holds with
+#: 0.44x); issue 16's singular-H octocopter at ``regularize=1e-12`` left 46 % of the points
+#: uncovered and overlapping regions with different laws
+MAX_REGULARIZED_CONDITION = 1e9
+
+
+def check_hessian(H, regularize=None, what="H"):
+    """Check that ``H`` (plus the regularisation) is positive definite; return the matrix used.
+
+    ``regularize = ρ`` solves with ``H + ρ·h·I``, ``h = max(max|diag H|, max|H|)``.  That is
+    refused when its condition number exceeds :data:`MAX_REGULARIZED_CONDITION`; the message
+    gives the figure and the smallest ``ρ`` this ``H`` allows.  Without ``regularize`` an
+    indefinite or negative definite ``H`` (``λ_min < -PD_TOL·max|λ|``) is reported as a
+    nonconvex QP (regularisation cannot help), a semidefinite one with the ``ρ`` to use.
+
+    Raises
+    ------
+    NotPositiveDefiniteError
+    ValueError
+        ``regularize`` not a positive finite number.
+    """
+    H = np.array(H, float)
+    n = H.shape[0]
+    hs = max(np.abs(np.diag(H)).max(), np.abs(H).max(), 1e-300)
+    w = np.linalg.eigvalsh(H)
+    wabs = max(np.abs(w).max(), 1e-300)
+    # the smallest rho with cond(H + rho*hs*I) <= MAX_REGULARIZED_CONDITION
+    rho_min = max((w[-1] - MAX_REGULARIZED_CONDITION * w[0]) / ((MAX_REGULARIZED_CONDITION - 1) * hs), 0.0)
+    if w[0] < -PD_TOL * wabs:
+        kind = "negative definite" if w[-1] < 0 else "indefinite"
+        raise NotPositiveDefiniteError(
+            f"{what} is {kind}: smallest eigenvalue {w[0]:.3e}, largest {w[-1]:.3e}; the QP is not convex "
+            f"(a minimisation with this H is unbounded or has local minima), and regularize= cannot change that. "
+            f"Check the sign of the cost (a maximisation must be written as min of the negated cost).")
+    if regularize is not None:
+        if not (np.isfinite(regularize) and regularize > 0):
+            raise ValueError(f"regularize must be a positive finite number, got {regularize!r}")
+        Hr = H + float(regularize) * hs * np.eye(n)
+        wr = w + float(regularize) * hs
+        cond = wr[-1] / wr[0]
+        if cond > MAX_REGULARIZED_CONDITION:
+            raise NotPositiveDefiniteError(
+                f"regularize={regularize:g} is too small for this {what}: H + {regularize:g}·{hs:.3g}·I has condition "
+                f"number {cond:.3e} > {MAX_REGULARIZED_CONDITION:.0e} (smallest eigenvalue {wr[0]:.3e}, largest "
+                f"{wr[-1]:.3e}), and the solver cannot certify a partition at that conditioning. "
+                f"Use regularize >= {rho_min * 1.01:.3g}.")
+        return Hr
+    if w[0] <= PD_TOL * max(w[-1], 1e-300):
+        raise NotPositiveDefiniteError(
+            f"{what} is not positive definite: smallest eigenvalue {w[0]:.3e}, largest {w[-1]:.3e}; the mpQP "
+            f"solver needs a strictly convex QP. Pass regularize= (solves with H + regularize·max|H|·I); "
+            f"the smallest value this H allows is {rho_min * 1.01:.3g}.")
+    return H
 
 
 class IncompleteSolutionWarning(UserWarning):
@@ -88,7 +147,7 @@ class _Explorer:
               "boundary_cache", "known_neighbours", "exchange", "c_kernel", "blas_single_thread")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
-                 seed: int = 0, tuning: dict | None = None):
+                 seed: int = 0, tuning: dict | None = None, hessian_name: str = "H"):
         tuning = dict(tuning or {})
         bad = set(tuning) - set(self.TUNING)
         if bad:
@@ -103,18 +162,7 @@ class _Explorer:
         self.tol_in = 1e-9
         self.qhull_max_p = 6 if self.tune["polar_hull"] else 0
 
-        H = np.array(prob.H, float)
-        hs = max(np.abs(np.diag(H)).max(), np.abs(H).max(), 1e-300)
-        if regularize is not None:
-            if not (np.isfinite(regularize) and regularize > 0):
-                raise ValueError(f"regularize must be a positive finite number, got {regularize!r}")
-            H = H + float(regularize) * hs * np.eye(n)
-        w = np.linalg.eigvalsh(H)
-        if w[0] <= 1e-13 * max(w[-1], 1e-300):
-            raise NotPositiveDefiniteError(
-                f"H is not positive definite: smallest eigenvalue {w[0]:.3e}, largest {w[-1]:.3e} "
-                f"(ratio {w[0] / max(w[-1], 1e-300):.2e}); the mpQP solver needs a strictly convex QP. "
-                f"Pass regularize=1e-8 (adds 1e-8*max|H| to the diagonal) to solve a regularised problem.")
+        H = check_hessian(prob.H, regularize, what=hessian_name)
         self.H = H
         Lc = np.linalg.cholesky(H)
         R = Lc.T
@@ -1173,11 +1221,15 @@ class _Explorer:
             if d is not None and np.max(d["E"] @ t - d["e"]) <= 1e-7:
                 return S
         if not feasible_seen:
-            raise InfeasibleProblemError(
-                "the QP is infeasible for every θ tried in the parameter box "
-                f"(LP margin {smax:.3e}); the feasible parameter set is empty or lower-dimensional")
-        raise RuntimeError("could not find a full-dimensional critical region to start from; "
-                           "the feasible parameter set may be lower-dimensional")
+            raise LowerDimensionalFeasibleSetError(
+                "the QP is infeasible at every θ tried in the parameter box although the constraints are "
+                f"satisfiable with margin {smax:.3e}: the feasible parameter set has no interior (an implicit "
+                "equality on θ); remove that parameter direction or the constraint that fixes it")
+        raise LowerDimensionalFeasibleSetError(
+            "no full-dimensional critical region found at 431 feasible points of the parameter box: the "
+            f"feasible parameter set has no interior (constraint margin {smax:.3e}); remove the parameter "
+            "direction the constraints fix, or check for an equality written as two inequalities with "
+            "slightly different offsets")
 
 
 #: the scales σ of neighbour_at, with the floor of its step (in units of tol_in) and
@@ -1341,17 +1393,79 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     tuning = dict(tuning or {})
     one_thread = bool(tuning.pop("blas_single_thread", True))
     kernel = _ckernel.load() if tuning.get("c_kernel", True) else None
+    red = reduce_equalities(prob)
+    reg = regularize
+    hname = "H"
+    if not red.identity:
+        hname = "H on the null space of the equality constraints (NᵀHN)"
+        if regularize is not None:
+            # regularise the original H (the same matrix verify() uses), then reduce
+            red = reduce_equalities(dataclasses.replace(prob, H=check_hessian(prob.H, regularize)))
+            reg = None
+    inner = red.problem
     with (_blas.single_threaded() if one_thread else contextlib.nullcontext()), \
             _lp.kernel_certificates(kernel):
-        return _solve(prob, max_regions, time_limit, progress, workers, regularize, min_radius, seed,
-                      tuning, t_start)
+        sol = _solve(inner, max_regions, time_limit, progress, workers, reg, min_radius, seed,
+                     tuning, t_start, hname)
+        stats = dict(sol.stats)
+        status = sol.status
+        cert = _certificate(inner, sol, check_hessian(inner.H, reg, what=hname), stats)
+    if status == "complete" and not cert["certified"]:
+        status = "uncertified"
+        warnings.warn(f"mpQP partition not certified: {cert['reason']}", IncompleteSolutionWarning, stacklevel=2)
+    stats["equalities"] = red.n_equalities
+    stats["equality_pairs"] = len(red.pairs)
+    stats["seconds"] = time.perf_counter() - t_start
+    regions = sol.regions
+    if not red.identity:
+        regions = tuple(CriticalRegion._trusted(r.E, r.e, *red.law(r.K, r.k), r.L, r.l,
+                                                tuple(red.rows[list(r.active)].tolist()), r.center, r.radius,
+                                                copy=False) for r in regions)
+    return MPQPSolution(prob, regions, status, stats, certificate=cert)
+
+
+def _certificate(inner, sol, H, stats):
+    """The certificate of a finished exploration (``docs/mpqp.md`` §8).
+
+    Optimality: :func:`empc.mpqp.certify.check_regions` (every law satisfies the KKT
+    conditions on its whole stored region).  Coverage by construction: the exploration
+    finished and every facet piece of every region was resolved (a neighbour across it,
+    the boundary of the feasible set, or the parameter box).
+    """
+    t0 = time.perf_counter()
+    if sol.status != "complete":
+        return dict(certified=False, optimal_laws=None, covered=False, max_violation=None,
+                    unresolved_facets=stats.get("unresolved_facets", 0),
+                    thin_facet_pieces=stats.get("thin_facet_pieces", 0), lps=0, seconds=0.0,
+                    reason=f"the exploration stopped early ({sol.status}); raise max_regions / time_limit")
+    chk = _certify.check_regions(inner, sol.regions, H)
+    unres = int(stats.get("unresolved_facets", 0))
+    reasons = []
+    if not chk["ok"]:
+        ri = chk["worst_region"]
+        act = sol.regions[ri].active if ri >= 0 else ()
+        reasons.append(
+            f"{chk['failed_regions']} of {len(sol.regions)} regions hold a law that is not optimal on the whole "
+            f"region (worst: region {ri}, active set {act}, row {chk['worst_row']}, "
+            f"{chk['max_violation']:.3g}x the tolerance): a facet was taken for redundant or a region is "
+            f"numerically singular; check for nearly coincident or nearly opposite constraint rows, or "
+            f"rescale the problem")
+    if unres:
+        reasons.append(
+            f"{unres} facet pieces could not be resolved numerically, so the partition may have gaps there; "
+            f"check for nearly coincident constraint rows or ill-conditioning (a smaller min_radius keeps "
+            f"thinner regions)")
+    return dict(certified=not reasons, optimal_laws=bool(chk["ok"]), covered=unres == 0,
+                max_violation=chk["max_violation"], unresolved_facets=unres,
+                thin_facet_pieces=int(stats.get("thin_facet_pieces", 0)), lps=chk["lps"],
+                seconds=time.perf_counter() - t0, reason="; ".join(reasons))
 
 
 def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_radius, seed, tuning,
-           t_start):
+           t_start, hessian_name="H"):
     """The exploration of :func:`solve` (arguments validated there)."""
     deadline = None if time_limit is None else t_start + float(time_limit)
-    ex = _Explorer(prob, regularize, min_radius, seed, tuning)
+    ex = _Explorer(prob, regularize, min_radius, seed, tuning, hessian_name)
     ex.deadline = deadline
     lp0 = (_lp.LPStats.daqp, _lp.LPStats.highs)
     records = []
@@ -1456,7 +1570,4 @@ def _solve(prob, max_regions, time_limit, progress, workers, regularize, min_rad
         warnings.warn(f"mpQP exploration stopped early ({status}: {limit}): {len(regions)} regions kept, "
                       f"{len(queue)} optimal active sets still queued; the partition is partial",
                       IncompleteSolutionWarning, stacklevel=3)
-    if stats["unresolved_facets"]:
-        warnings.warn(f"{stats['unresolved_facets']} facet pieces could not be resolved numerically; "
-                      f"the partition may have gaps there", RuntimeWarning, stacklevel=3)
     return MPQPSolution(prob, regions, status, stats)

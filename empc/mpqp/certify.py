@@ -1,0 +1,163 @@
+"""The certificate of an explicit solution: every stored law is optimal on its whole region.
+
+For a region ``P = {θ : E θ <= e}`` with active set 𝒜, primal law ``z = Kθ + k`` and dual
+law ``λ_𝒜 = Lθ + l``, the KKT conditions of the (convex) QP,
+
+.. math::
+
+    H z + f + F\\theta + A_{\\mathcal A}^\\top\\lambda_{\\mathcal A} = 0,\\quad
+    A_{\\mathcal A} z = b_{\\mathcal A} + B_{\\mathcal A}\\theta,\\quad
+    \\lambda_{\\mathcal A} \\ge 0,\\quad A_j z \\le b_j + B_j\\theta\\ (j \\notin \\mathcal A),
+
+are sufficient for optimality.  The first two are affine identities in θ and are checked
+on the coefficients (relative 1e-8; stationarity in the metric ``u = R z`` of the cost,
+``H = RᵀR``, where the law's round-off does not grow with ``cond(H)``).  The last two are affine functions ``g(θ) <= 0`` that
+must hold on all of ``P``: ``max_P g`` is bounded first by the region's bounding box (2p
+LPs per region, then an interval bound per row), and only rows the box cannot settle get
+their own LP.  Each ``g`` is measured in the solver's normal form (``t ∈ [-1, 1]^p``, rows
+``A_j R⁻¹`` of unit norm, ``H = RᵀR``; multipliers likewise), and accepted when
+
+    max_P g  <=  DIST_TOL · ‖∇_t g‖ + REL_TOL · S_g,
+
+i.e. the region reaches at most ``DIST_TOL`` (in ``t``) beyond the hyperplane ``g = 0``, or
+the violation is at most ``REL_TOL`` of ``S_g``, the size of the terms ``g`` is made of
+(``|A_j||K||θ| + |A_j||k| + |b_j| + |B_j||θ|`` over the box, or the region's largest
+multiplier).  With that, two regions whose laws
+differ cannot overlap in a full-dimensional set (the QP's minimiser is unique), and every
+point of every region gets the optimal ``z`` to the same tolerance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import lp as _lp
+
+__all__ = ["check_regions", "DIST_TOL", "REL_TOL"]
+
+#: how far (normalised parameter units) a region may reach beyond a row of its true critical region
+DIST_TOL = 1e-7
+#: allowance relative to the size of the terms a row is made of (``|A_j||K||θ| + |A_j||k| +
+#: |b_j| + |B_j||θ|``, or the region's largest multiplier): an optimality error of this
+#: relative size is accepted (rows within ~1e-8 of each other, e.g. near-duplicates, leave
+#: violations of that size that no double-precision solver resolves)
+REL_TOL = 1e-8
+#: relative tolerance of the KKT identities (stationarity, active rows)
+ID_TOL = 1e-8
+
+
+def check_regions(prob, regions, H=None):
+    """KKT check of every region (module docstring).
+
+    Parameters
+    ----------
+    prob : MPQP
+        The inequality-only problem the regions solve.
+    regions : sequence of CriticalRegion
+    H : (n, n) array, optional
+        The Hessian used (regularised), default ``prob.H``.
+
+    Returns
+    -------
+    dict
+        ``ok`` (bool), ``max_violation`` (largest ``max_P g`` divided by its tolerance; ≤ 1
+        when ok), ``worst_region`` (index or -1), ``worst_row`` (constraint index, or
+        ``("lambda", i)``), ``failed_regions`` (count), ``lps``.
+    """
+    H = np.array(prob.H if H is None else H, float)
+    n, p, m = prob.n, prob.p, prob.m
+    c = (prob.theta_max + prob.theta_min) / 2
+    s = (prob.theta_max - prob.theta_min) / 2
+    Rc = np.linalg.cholesky(H).T
+    ARinv = np.linalg.solve(Rc.T, prob.A.T).T if m else np.zeros((0, n))
+    rs = np.linalg.norm(ARinv, axis=1)
+    # rows with (numerically) no z-part are constraints on θ alone (as in the solver): unscaled
+    rs[rs <= 1e-12 * max(rs.max(initial=0.0), 1e-300)] = 1.0
+    Hn = np.abs(H).max()
+    Ob = np.column_stack([prob.F, prob.f])
+    HiOb = np.linalg.solve(Rc, np.linalg.solve(Rc.T, Ob))       # H⁻¹[F f]
+    thmax = np.maximum(np.abs(prob.theta_min), np.abs(prob.theta_max))
+    boxE = np.vstack([np.eye(p), -np.eye(p)])
+    boxe = np.ones(2 * p)
+    worst = (0.0, -1, None)
+    failed = 0
+    lps = 0
+    for ri, r in enumerate(regions):
+        a = np.array(r.active, dtype=np.intp)
+        Kk = np.column_stack([r.K, r.k])
+        Ll = np.column_stack([r.L, r.l])
+        Aa = prob.A[a]
+        # identities; stationarity in the cost's own metric u = R z (so an ill-conditioned H
+        # is not held to digits the law cannot have): R⁻ᵀ(H[K k] + [F f] + A_𝒜ᵀ[L l])
+        Su = np.linalg.solve(Rc.T, H @ Kk + Ob + Aa.T @ Ll)
+        sc = np.abs(Rc @ Kk).max(initial=0) + np.abs(np.linalg.solve(Rc.T, Ob)).max(initial=0) + \
+            np.abs(np.linalg.solve(Rc.T, Aa.T @ Ll)).max(initial=0) + 1e-300
+        bad_id = np.abs(Su).max(initial=0) > ID_TOL * sc
+        if a.size:
+            # active rows, against the size of the terms the law cancels: z = R⁻¹u − H⁻¹[F f]
+            Ab = Aa @ Kk - np.column_stack([prob.B[a], prob.b[a]])
+            sc2 = np.abs(Aa).max() * np.abs(Kk).max(initial=0) + np.abs(prob.b[a]).max() + \
+                np.abs(prob.B[a]).max(initial=0) + np.abs(Aa @ HiOb).max() + 1e-300
+            bad_id |= np.abs(Ab).max() > ID_TOL * sc2
+        if bad_id:
+            failed += 1
+            worst = max(worst, (np.inf, ri, "identity"), key=lambda w: w[0])
+            continue
+        # affine functions g(θ) = G θ + g0 <= 0, in normal form units
+        na = np.setdiff1d(np.arange(m), a)
+        G = np.empty((na.size + a.size, p + 1))
+        if na.size:
+            G[:na.size] = (prob.A[na] @ Kk - np.column_stack([prob.B[na], prob.b[na]])) / rs[na, None]
+        if a.size:
+            G[na.size:] = -Ll * rs[a, None]
+        labels = list(na.tolist()) + [("lambda", int(i)) for i in a]
+        # size of the terms each g is made of (before they cancel), over the box
+        Sz = np.abs(r.K) @ thmax + np.abs(r.k)
+        S = np.empty(G.shape[0])
+        if na.size:
+            S[:na.size] = (np.abs(prob.A[na]) @ Sz + np.abs(prob.b[na]) + np.abs(prob.B[na]) @ thmax) / rs[na]
+        if a.size:
+            S[na.size:] = ((np.abs(r.L) @ thmax + np.abs(r.l)) * rs[a]).max()
+        # to t: θ = c + s t
+        Gt = G[:, :p] * s
+        g0 = G[:, p] + G[:, :p] @ c
+        gn = np.linalg.norm(Gt, axis=1)
+        tol = DIST_TOL * gn + REL_TOL * S
+        # the stored rows leave out those the parameter box implies: intersect with it
+        Et = np.vstack([r.E * s, boxE])
+        et = np.concatenate([r.e - r.E @ c, boxe])
+        poly = _lp.PolytopeLP(Et, et)
+        tc = (r.center - c) / s
+        # bounding box of the region in t
+        lo, hi = np.full(p, -1.0), np.full(p, 1.0)
+        for kdim in range(p):
+            for sgn in (1.0, -1.0):
+                d = np.zeros(p)
+                d[kdim] = sgn
+                x, v = poly.max(d)
+                lps += 1
+                if x is None:
+                    continue
+                if sgn > 0:
+                    hi[kdim] = min(1.0, v + 1e-12)
+                else:
+                    lo[kdim] = max(-1.0, -v - 1e-12)
+        ub = g0 + np.where(Gt > 0, Gt * hi, Gt * lo).sum(axis=1)
+        todo = np.flatnonzero(ub > tol)
+        viol_ratio = 0.0
+        wrow = None
+        for j in todo:
+            x, v = poly.max(Gt[j])
+            lps += 1
+            if x is None:
+                v = Gt[j] @ tc
+            v += g0[j]
+            ratio = v / tol[j] if tol[j] > 0 else (np.inf if v > 0 else 0.0)
+            if ratio > viol_ratio:
+                viol_ratio, wrow = ratio, labels[j]
+        if viol_ratio > 1.0:
+            failed += 1
+        if viol_ratio > worst[0]:
+            worst = (viol_ratio, ri, wrow)
+    return dict(ok=failed == 0, max_violation=float(worst[0]), worst_region=int(worst[1]),
+                worst_row=worst[2], failed_regions=int(failed), lps=int(lps))
