@@ -42,6 +42,10 @@ def problem_set(quick: bool, stretch: bool):
     Ns = [2, 5, 8] if quick else list(range(2, 16))
     for N in Ns:
         probs.append(("double integrator N=%d" % N, lambda N=N: double_integrator(N)))
+    for N in ([8] if quick else [8, 10, 12]):
+        for form, what in (("eq", "dynamics as equalities"), ("pairs", "dynamics as split pairs")):
+            probs.append((f"double integrator N={N}, states as variables, {what}",
+                          lambda N=N, form=form: double_integrator(N, form=form)))
     chains = [(1, 5)] if quick else [(1, 5), (2, 5), (1, 10), (2, 10)]
     for nu, N in chains:
         probs.append((f"chain of masses, {nu} input{'s' if nu > 1 else ''}, N={N}",
@@ -71,8 +75,12 @@ def _ppopt_child(prob_arrays, algo, conn):
             warnings.simplefilter("ignore")
             t0 = time.perf_counter()
             c0 = time.process_time()
-            prog = MPQP_Program(a["A"], a["b"].reshape(-1, 1), a["f"].reshape(-1, 1), a["F"], a["H"], At, bt,
-                                a["B"])
+            A, b, B, eqi = a["A"], a["b"], a["B"], []
+            if "Aeq" in a:        # equalities: PPOPT's equality_indices
+                eqi = list(range(A.shape[0], A.shape[0] + a["Aeq"].shape[0]))
+                A, b, B = np.vstack([A, a["Aeq"]]), np.concatenate([b, a["beq"]]), np.vstack([B, a["Beq"]])
+            prog = MPQP_Program(A, b.reshape(-1, 1), a["f"].reshape(-1, 1), a["F"], a["H"], At, bt,
+                                B, equality_indices=eqi)
             sol = solve_mpqp(prog, getattr(mpqp_algorithm, algo))
             dt = time.perf_counter() - t0
             cpu = time.process_time() - c0

@@ -12,9 +12,9 @@ law ``λ_𝒜 = Lθ + l``, the KKT conditions of the (convex) QP,
 are sufficient for optimality.  The first two are affine identities in θ and are checked
 on the coefficients (relative 1e-8; stationarity in the metric ``u = R z`` of the cost,
 ``H = RᵀR``, where the law's round-off does not grow with ``cond(H)``).  The last two are affine functions ``g(θ) <= 0`` that
-must hold on all of ``P``: ``max_P g`` is bounded first by the region's bounding box (2p
-LPs per region, then an interval bound per row), and only rows the box cannot settle get
-their own LP.  Each ``g`` is measured in the solver's normal form (``t ∈ [-1, 1]^p``, rows
+must hold on all of ``P``: a row is settled without an LP when the parameter box bounds it
+or it is one of the region's stored facets; if more than 2p rows remain, the region's
+bounding box (2p LPs) bounds them by interval arithmetic; each row left gets its own LP.  Each ``g`` is measured in the solver's normal form (``t ∈ [-1, 1]^p``, rows
 ``A_j R⁻¹`` of unit norm, ``H = RᵀR``; multipliers likewise), and accepted when
 
     max_P g  <=  DIST_TOL · ‖∇_t g‖ + REL_TOL · S_g,
@@ -44,6 +44,33 @@ DIST_TOL = 1e-7
 REL_TOL = 1e-8
 #: relative tolerance of the KKT identities (stationarity, active rows)
 ID_TOL = 1e-8
+
+
+#: regions of up to this many parameters get their vertices enumerated (Qhull)
+VERTEX_MAX_P = 6
+#: a row whose maximum over the vertices is above this fraction of its tolerance gets an LP
+VERTEX_MARGIN = 0.5
+
+
+def _vertices(Et, et, tc):
+    """Vertices of ``{t : Et t <= et}`` (bounded; ``tc`` strictly inside), or ``None``."""
+    p = Et.shape[1]
+    if p == 1:
+        a = Et[:, 0]
+        up = et[a > 0] / a[a > 0]
+        dn = et[a < 0] / a[a < 0]
+        if not up.size or not dn.size:
+            return None
+        return np.array([[up.min()], [dn.max()]])
+    from scipy.spatial import HalfspaceIntersection
+    try:
+        hs = HalfspaceIntersection(np.column_stack([Et, -et]), tc)
+    except Exception:       # Qhull precision errors: fall back to LPs
+        return None
+    V = hs.intersections
+    if not np.all(np.isfinite(V)):
+        return None
+    return V
 
 
 def check_regions(prob, regions, H=None):
@@ -79,6 +106,14 @@ def check_regions(prob, regions, H=None):
     thmax = np.maximum(np.abs(prob.theta_min), np.abs(prob.theta_max))
     boxE = np.vstack([np.eye(p), -np.eye(p)])
     boxe = np.ones(2 * p)
+    RinvT = np.linalg.inv(Rc.T)                                 # R⁻ᵀ
+    RObmax = np.abs(RinvT @ Ob).max(initial=0)
+    RAt = RinvT @ prob.A.T                                      # R⁻ᵀAᵀ
+    Bb = np.column_stack([prob.B, prob.b])
+    AHiOb = np.abs(prob.A @ HiOb).max(axis=1) if m else np.zeros(0)
+    absA = np.abs(prob.A)
+    absBb = np.abs(prob.B) @ thmax + np.abs(prob.b)
+    mask = np.ones(m, bool)
     worst = (0.0, -1, None)
     failed = 0
     lps = 0
@@ -86,28 +121,29 @@ def check_regions(prob, regions, H=None):
         a = np.array(r.active, dtype=np.intp)
         Kk = np.column_stack([r.K, r.k])
         Ll = np.column_stack([r.L, r.l])
-        Aa = prob.A[a]
         # identities; stationarity in the cost's own metric u = R z (so an ill-conditioned H
         # is not held to digits the law cannot have): R⁻ᵀ(H[K k] + [F f] + A_𝒜ᵀ[L l])
-        Su = np.linalg.solve(Rc.T, H @ Kk + Ob + Aa.T @ Ll)
-        sc = np.abs(Rc @ Kk).max(initial=0) + np.abs(np.linalg.solve(Rc.T, Ob)).max(initial=0) + \
-            np.abs(np.linalg.solve(Rc.T, Aa.T @ Ll)).max(initial=0) + 1e-300
+        RAL = RAt[:, a] @ Ll
+        Su = RinvT @ (H @ Kk + Ob) + RAL
+        sc = np.abs(Rc @ Kk).max(initial=0) + RObmax + np.abs(RAL).max(initial=0) + 1e-300
         bad_id = np.abs(Su).max(initial=0) > ID_TOL * sc
         if a.size:
             # active rows, against the size of the terms the law cancels: z = R⁻¹u − H⁻¹[F f]
-            Ab = Aa @ Kk - np.column_stack([prob.B[a], prob.b[a]])
-            sc2 = np.abs(Aa).max() * np.abs(Kk).max(initial=0) + np.abs(prob.b[a]).max() + \
-                np.abs(prob.B[a]).max(initial=0) + np.abs(Aa @ HiOb).max() + 1e-300
+            Aa = prob.A[a]
+            Ab = Aa @ Kk - Bb[a]
+            sc2 = absA[a].max() * np.abs(Kk).max(initial=0) + np.abs(Bb[a]).max() + AHiOb[a].max() + 1e-300
             bad_id |= np.abs(Ab).max() > ID_TOL * sc2
         if bad_id:
             failed += 1
             worst = max(worst, (np.inf, ri, "identity"), key=lambda w: w[0])
             continue
         # affine functions g(θ) = G θ + g0 <= 0, in normal form units
-        na = np.setdiff1d(np.arange(m), a)
+        mask[:] = True
+        mask[a] = False
+        na = np.flatnonzero(mask)
         G = np.empty((na.size + a.size, p + 1))
         if na.size:
-            G[:na.size] = (prob.A[na] @ Kk - np.column_stack([prob.B[na], prob.b[na]])) / rs[na, None]
+            G[:na.size] = (prob.A[na] @ Kk - Bb[na]) / rs[na, None]
         if a.size:
             G[na.size:] = -Ll * rs[a, None]
         labels = list(na.tolist()) + [("lambda", int(i)) for i in a]
@@ -115,7 +151,7 @@ def check_regions(prob, regions, H=None):
         Sz = np.abs(r.K) @ thmax + np.abs(r.k)
         S = np.empty(G.shape[0])
         if na.size:
-            S[:na.size] = (np.abs(prob.A[na]) @ Sz + np.abs(prob.b[na]) + np.abs(prob.B[na]) @ thmax) / rs[na]
+            S[:na.size] = (absA[na] @ Sz + absBb[na]) / rs[na]
         if a.size:
             S[na.size:] = ((np.abs(r.L) @ thmax + np.abs(r.l)) * rs[a]).max()
         # to t: θ = c + s t
@@ -126,24 +162,50 @@ def check_regions(prob, regions, H=None):
         # the stored rows leave out those the parameter box implies: intersect with it
         Et = np.vstack([r.E * s, boxE])
         et = np.concatenate([r.e - r.E @ c, boxe])
-        poly = _lp.PolytopeLP(Et, et)
+        poly = None
         tc = (r.center - c) / s
-        # bounding box of the region in t
-        lo, hi = np.full(p, -1.0), np.full(p, 1.0)
-        for kdim in range(p):
-            for sgn in (1.0, -1.0):
-                d = np.zeros(p)
-                d[kdim] = sgn
-                x, v = poly.max(d)
-                lps += 1
-                if x is None:
-                    continue
-                if sgn > 0:
-                    hi[kdim] = min(1.0, v + 1e-12)
-                else:
-                    lo[kdim] = max(-1.0, -v - 1e-12)
-        ub = g0 + np.where(Gt > 0, Gt * hi, Gt * lo).sum(axis=1)
+        # rows settled without an LP: by the parameter box, or because they are a stored
+        # facet of the region (same unit normal to 1e-9, offset not smaller by more than
+        # 1e-9: then max g <= 1e-9‖∇g‖ <= DIST_TOL‖∇g‖)
+        ub = g0 + np.abs(Gt).sum(axis=1)
         todo = np.flatnonzero(ub > tol)
+        if todo.size:
+            nz = gn[todo] > 0
+            ghat = Gt[todo[nz]] / gn[todo[nz], None]
+            goff = -g0[todo[nz]] / gn[todo[nz]]
+            Es, es = Et[:r.E.shape[0]], et[:r.E.shape[0]]
+            if Es.shape[0] and ghat.shape[0]:
+                close = np.abs(ghat[:, None, :] - Es[None, :, :]).max(axis=2) <= 1e-9
+                close &= goff[:, None] >= es[None, :] - 1e-9
+                done = np.zeros(todo.size, bool)
+                done[np.flatnonzero(nz)[close.any(axis=1)]] = True
+                todo = todo[~done]
+        if todo.size and p <= VERTEX_MAX_P:
+            # the region's vertices (exact enumeration): max g over P is max over them; a
+            # row within VERTEX_MARGIN of its tolerance still gets its LP (Qhull round-off)
+            V = _vertices(Et, et, tc)
+            if V is not None:
+                vmax = (Gt[todo] @ V.T).max(axis=1) + g0[todo]
+                todo = todo[vmax > VERTEX_MARGIN * tol[todo]]
+        if todo.size:
+            poly = _lp.PolytopeLP(Et, et)
+        if todo.size > 2 * p:
+            # bounding box of the region in t (2p LPs), then an interval bound per row
+            lo, hi = np.full(p, -1.0), np.full(p, 1.0)
+            for kdim in range(p):
+                for sgn in (1.0, -1.0):
+                    d = np.zeros(p)
+                    d[kdim] = sgn
+                    x, v = poly.max(d)
+                    lps += 1
+                    if x is None:
+                        continue
+                    if sgn > 0:
+                        hi[kdim] = min(1.0, v + 1e-12)
+                    else:
+                        lo[kdim] = max(-1.0, -v - 1e-12)
+            ub = g0[todo] + np.where(Gt[todo] > 0, Gt[todo] * hi, Gt[todo] * lo).sum(axis=1)
+            todo = todo[ub > tol[todo]]
         viol_ratio = 0.0
         wrow = None
         for j in todo:
