@@ -1350,7 +1350,8 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     workers : int
         Number of processes expanding regions (1 = in-process).
     regularize : float, optional
-        Solve with ``H + regularize·max|H|·I`` (needed when H is only semidefinite).
+        Solve with ``H + regularize·max|H|·I`` (needed when H is only semidefinite); refused
+        when the result's condition number exceeds :data:`MAX_REGULARIZED_CONDITION`.
     min_radius : float
         Regions whose Chebyshev radius in normalised parameters ``t ∈ [-1,1]^p``
         is below this are treated as lower-dimensional.
@@ -1371,13 +1372,24 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     Returns
     -------
     MPQPSolution
+        Laws for the original ``z`` (equalities and opposite inequality pairs are
+        eliminated first, :mod:`empc.mpqp.reduce`).  ``status == "complete"`` only with the
+        certificate of ``docs/mpqp.md`` §8 (every law optimal on its whole region, every
+        facet piece resolved); a finished exploration without it is ``"uncertified"``
+        (``sol.certificate["reason"]`` names what failed and what to change, and an
+        ``IncompleteSolutionWarning`` carries it).
 
     Raises
     ------
     NotPositiveDefiniteError
-        H is not positive definite and no ``regularize`` was given.
+        H is not positive definite (on the null space of the equalities) and no
+        ``regularize`` was given, H is indefinite or negative definite, or ``regularize``
+        leaves a condition number above :data:`MAX_REGULARIZED_CONDITION`; the message
+        gives the figures.
     InfeasibleProblemError
         The QP is infeasible for every θ in the box.
+    LowerDimensionalFeasibleSetError
+        The feasible parameter set has no interior (a subclass of the above).
     """
     if not isinstance(prob, MPQP):
         raise ValueError(f"prob must be an MPQP, got {type(prob).__name__}")
