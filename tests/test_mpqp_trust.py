@@ -82,6 +82,14 @@ def test_certificate_refuses_a_region_stored_too_large():
         # every facet (but those of the parameter box) is a row of the critical region;
         # without it the region reaches where its law is not optimal
         assert not res["ok"] and res["worst_region"] == k and res["max_violation"] > 1e3, (j, res)
+        assert big.contains(res["worst_theta"]) and not r.contains(res["worst_theta"])
+    # what solve() reports for such a partition
+    import dataclasses
+    from empc.mpqp.solver import _certificate
+    cert = _certificate(prob, dataclasses.replace(sol, regions=tuple(regs)), prob.H, dict(sol.stats))
+    assert not cert["certified"] and not cert["optimal_laws"] and cert["covered"]
+    assert f"1 of {len(sol)} regions" in cert["reason"] and f"region {k}," in cert["reason"]
+    assert "at θ = [" in cert["reason"]
 
 
 def test_unresolved_facets_make_the_partition_uncertified():

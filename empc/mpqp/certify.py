@@ -89,7 +89,8 @@ def check_regions(prob, regions, H=None):
     dict
         ``ok`` (bool), ``max_violation`` (largest ``max_P g`` divided by its tolerance; ≤ 1
         when ok), ``worst_region`` (index or -1), ``worst_row`` (constraint index, or
-        ``("lambda", i)``), ``failed_regions`` (count), ``lps``.
+        ``("lambda", i)``), ``worst_theta`` (the maximiser of that row over the region),
+        ``failed_regions`` (count), ``failed`` (their indices), ``lps``.
     """
     H = np.array(prob.H if H is None else H, float)
     n, p, m = prob.n, prob.p, prob.m
@@ -114,8 +115,9 @@ def check_regions(prob, regions, H=None):
     absA = np.abs(prob.A)
     absBb = np.abs(prob.B) @ thmax + np.abs(prob.b)
     mask = np.ones(m, bool)
-    worst = (0.0, -1, None)
+    worst = (0.0, -1, None, None)
     failed = 0
+    failed_list = []
     lps = 0
     for ri, r in enumerate(regions):
         a = np.array(r.active, dtype=np.intp)
@@ -135,7 +137,8 @@ def check_regions(prob, regions, H=None):
             bad_id |= np.abs(Ab).max() > ID_TOL * sc2
         if bad_id:
             failed += 1
-            worst = max(worst, (np.inf, ri, "identity"), key=lambda w: w[0])
+            failed_list.append(ri)
+            worst = max(worst, (np.inf, ri, "identity", r.center), key=lambda w: w[0])
             continue
         # affine functions g(θ) = G θ + g0 <= 0, in normal form units
         mask[:] = True
@@ -208,18 +211,22 @@ def check_regions(prob, regions, H=None):
             todo = todo[ub > tol[todo]]
         viol_ratio = 0.0
         wrow = None
+        wpt = None
         for j in todo:
             x, v = poly.max(Gt[j])
             lps += 1
             if x is None:
+                x = tc
                 v = Gt[j] @ tc
             v += g0[j]
             ratio = v / tol[j] if tol[j] > 0 else (np.inf if v > 0 else 0.0)
             if ratio > viol_ratio:
-                viol_ratio, wrow = ratio, labels[j]
+                viol_ratio, wrow, wpt = ratio, labels[j], c + s * x
         if viol_ratio > 1.0:
             failed += 1
+            failed_list.append(ri)
         if viol_ratio > worst[0]:
-            worst = (viol_ratio, ri, wrow)
+            worst = (viol_ratio, ri, wrow, wpt)
     return dict(ok=failed == 0, max_violation=float(worst[0]), worst_region=int(worst[1]),
-                worst_row=worst[2], failed_regions=int(failed), lps=int(lps))
+                worst_row=worst[2], worst_theta=worst[3], failed_regions=int(failed),
+                failed=tuple(failed_list), lps=int(lps))

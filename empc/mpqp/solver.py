@@ -1459,7 +1459,8 @@ def _certificate(inner, sol, H, stats):
         reasons.append(
             f"{chk['failed_regions']} of {len(sol.regions)} regions hold a law that is not optimal on the whole "
             f"region (worst: region {ri}, active set {act}, row {chk['worst_row']}, "
-            f"{chk['max_violation']:.3g}x the tolerance): a facet was taken for redundant or a region is "
+            f"{chk['max_violation']:.3g}x the tolerance at θ = {np.array2string(np.asarray(chk['worst_theta']), precision=6)}): "
+            f"a facet was taken for redundant or a region is "
             f"numerically singular; check for nearly coincident or nearly opposite constraint rows, or "
             f"rescale the problem")
     if unres:
