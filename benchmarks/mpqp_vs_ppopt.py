@@ -159,9 +159,18 @@ def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
     return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), wall=float(np.median(walls)), cpu=cpu,
-                status=sol.status, stats=sol.stats, report=rep,
+                status=sol.status, stats=sol.stats, report=rep, certificate=sol.certificate,
                 laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
                 verify_seconds=time.perf_counter() - t1, warnings=warned)
+
+
+def _status_text(e):
+    """What the solver's status means, for the report."""
+    if e["status"] == "complete":
+        return "complete, certified"
+    if e["status"] == "uncertified":
+        return "finished but not certified: " + str((e.get("certificate") or {}).get("reason", ""))[:300]
+    return "partial: " + str(e["stats"].get("queued")) + " optimal active sets still queued"
 
 
 def machine():
@@ -242,7 +251,8 @@ def main():
         if e:
             r = e["report"]
             print(f"   empc: {e['regions']} regions, {e['seconds']:.3f} s, {e['status']}, "
-                  f"verify err {r.max_rel_error:.1e}, uncovered {r.n_uncovered}/{r.n_feasible}", flush=True)
+                  f"verify err {r.max_rel_error:.1e}, uncovered {r.n_uncovered}/{r.n_feasible}, "
+                  f"undecided {r.n_unknown}", flush=True)
         pp = {}
         if not args.no_ppopt and not stretch:
             for a in algos:
@@ -341,7 +351,7 @@ def stretch_section(rows, args):
         r = e["report"]
         st = e["stats"]
         out.append(f"- {label}: **{e['regions']} regions** in {e['seconds']:.0f} s, status `{e['status']}` "
-                   f"({'complete' if e['status'] == 'complete' else 'partial: ' + str(st.get('queued')) + ' optimal active sets still queued'}); "
+                   f"({_status_text(e)}); "
                    f"{st.get('lps_daqp')} DAQP LPs, {st.get('lps_highs')} HiGHS LPs, "
                    f"{st.get('degenerate_facets')} degenerate facets resolved geometrically, "
                    f"{st.get('unresolved_facets')} facet pieces left unresolved, "
@@ -349,7 +359,7 @@ def stretch_section(rows, args):
         out.append(f"  Verification ({r.n_samples} samples in the feasible bounding box): max rel. error "
                    f"{r.max_rel_error:.1e}, uncovered {r.n_uncovered} / {r.n_feasible} feasible samples"
                    f"{' (expected for a partial partition)' if e['status'] != 'complete' else ''}, "
-                   f"overlap conflicts {r.n_overlap_conflicts}.")
+                   f"overlap conflicts {r.n_overlap_conflicts}, oracle undecided {r.n_unknown}.")
     out.append(STRETCH_END)
     return "\n".join(out)
 
