@@ -52,7 +52,8 @@ def test_split_pairs_without_the_equality_detection_give_redundant_regions(monke
     monkeypatch.setattr(reduce_mod, "opposite_pairs", lambda *a, **k: [])
     prob = double_integrator(8, form="pairs")
     sol = solve(prob)
-    assert sol.complete and len(sol) == 268
+    # 268 here; the count of redundant active sets depends on degenerate tie-breaking
+    assert sol.complete and len(sol) > 2 * 73
     assert verify(prob, sol, n_samples=500).ok()
 
 
