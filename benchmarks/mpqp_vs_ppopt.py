@@ -42,6 +42,10 @@ def problem_set(quick: bool, stretch: bool):
     Ns = [2, 5, 8] if quick else list(range(2, 16))
     for N in Ns:
         probs.append(("double integrator N=%d" % N, lambda N=N: double_integrator(N)))
+    for N in ([8] if quick else [8, 10, 12]):
+        for form, what in (("eq", "dynamics as equalities"), ("pairs", "dynamics as split pairs")):
+            probs.append((f"double integrator N={N}, states as variables, {what}",
+                          lambda N=N, form=form: double_integrator(N, form=form)))
     chains = [(1, 5)] if quick else [(1, 5), (2, 5), (1, 10), (2, 10)]
     for nu, N in chains:
         probs.append((f"chain of masses, {nu} input{'s' if nu > 1 else ''}, N={N}",
@@ -71,8 +75,12 @@ def _ppopt_child(prob_arrays, algo, conn):
             warnings.simplefilter("ignore")
             t0 = time.perf_counter()
             c0 = time.process_time()
-            prog = MPQP_Program(a["A"], a["b"].reshape(-1, 1), a["f"].reshape(-1, 1), a["F"], a["H"], At, bt,
-                                a["B"])
+            A, b, B, eqi = a["A"], a["b"], a["B"], []
+            if "Aeq" in a:        # equalities: PPOPT's equality_indices
+                eqi = list(range(A.shape[0], A.shape[0] + a["Aeq"].shape[0]))
+                A, b, B = np.vstack([A, a["Aeq"]]), np.concatenate([b, a["beq"]]), np.vstack([B, a["Beq"]])
+            prog = MPQP_Program(A, b.reshape(-1, 1), a["f"].reshape(-1, 1), a["F"], a["H"], At, bt,
+                                B, equality_indices=eqi)
             sol = solve_mpqp(prog, getattr(mpqp_algorithm, algo))
             dt = time.perf_counter() - t0
             cpu = time.process_time() - c0
@@ -151,9 +159,18 @@ def run_empc(prob, time_limit=None, n_verify=10_000, workers=1, repeats=3):
     domain = "feasible" if prob.name.startswith("nutrunner") else "box"
     rep = verify(prob, sol, n_samples=n_verify, seed=0, domain=domain)
     return dict(regions=len(sol.regions), seconds=float(np.median(cpu)), wall=float(np.median(walls)), cpu=cpu,
-                status=sol.status, stats=sol.stats, report=rep,
+                status=sol.status, stats=sol.stats, report=rep, certificate=sol.certificate,
                 laws=_distinct_laws([(r.K, r.k) for r in sol.regions]),
                 verify_seconds=time.perf_counter() - t1, warnings=warned)
+
+
+def _status_text(e):
+    """What the solver's status means, for the report."""
+    if e["status"] == "complete":
+        return "complete, certified"
+    if e["status"] == "uncertified":
+        return "finished but not certified: " + str((e.get("certificate") or {}).get("reason", ""))[:300]
+    return "partial: " + str(e["stats"].get("queued")) + " optimal active sets still queued"
 
 
 def machine():
@@ -234,7 +251,8 @@ def main():
         if e:
             r = e["report"]
             print(f"   empc: {e['regions']} regions, {e['seconds']:.3f} s, {e['status']}, "
-                  f"verify err {r.max_rel_error:.1e}, uncovered {r.n_uncovered}/{r.n_feasible}", flush=True)
+                  f"verify err {r.max_rel_error:.1e}, uncovered {r.n_uncovered}/{r.n_feasible}, "
+                  f"undecided {r.n_unknown}", flush=True)
         pp = {}
         if not args.no_ppopt and not stretch:
             for a in algos:
@@ -333,7 +351,7 @@ def stretch_section(rows, args):
         r = e["report"]
         st = e["stats"]
         out.append(f"- {label}: **{e['regions']} regions** in {e['seconds']:.0f} s, status `{e['status']}` "
-                   f"({'complete' if e['status'] == 'complete' else 'partial: ' + str(st.get('queued')) + ' optimal active sets still queued'}); "
+                   f"({_status_text(e)}); "
                    f"{st.get('lps_daqp')} DAQP LPs, {st.get('lps_highs')} HiGHS LPs, "
                    f"{st.get('degenerate_facets')} degenerate facets resolved geometrically, "
                    f"{st.get('unresolved_facets')} facet pieces left unresolved, "
@@ -341,7 +359,7 @@ def stretch_section(rows, args):
         out.append(f"  Verification ({r.n_samples} samples in the feasible bounding box): max rel. error "
                    f"{r.max_rel_error:.1e}, uncovered {r.n_uncovered} / {r.n_feasible} feasible samples"
                    f"{' (expected for a partial partition)' if e['status'] != 'complete' else ''}, "
-                   f"overlap conflicts {r.n_overlap_conflicts}.")
+                   f"overlap conflicts {r.n_overlap_conflicts}, oracle undecided {r.n_unknown}.")
     out.append(STRETCH_END)
     return "\n".join(out)
 
