@@ -258,7 +258,12 @@ def controller_parts(cfg: Config, designs, trees, fixed=None):
 
 
 def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
-    """Run every stage and write the controller folder ``out_dir`` (``None``: do not write)."""
+    """Run every stage and write the controller folder ``out_dir`` (``None``: do not write).
+
+    ``out_dir`` is checked before the first stage (:func:`empc.outdir.check_output_dir`): it
+    must be new, empty, or a folder empc wrote, and writable; otherwise
+    :class:`empc.outdir.OutputDirError` (a ``ValueError``) is raised and nothing is solved.
+    """
     import json
 
     from .codegen.controller import render_controller
@@ -266,6 +271,9 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
     from . import __version__
 
     t0 = time.perf_counter()
+    if out_dir is not None:
+        from .outdir import check_output_dir
+        check_output_dir(out_dir)  # refuse a foreign or unwritable folder before the solve
     designs = design_phases(cfg, progress)
     trees = tuple(explicit_law(d, cfg.controller.max_table_bytes) for d in designs)
     q31 = cfg.controller.law_format == "q31"

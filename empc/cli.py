@@ -92,6 +92,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
     from .build import BuildError, build
     from .config import load_config
 
+    from .outdir import OutputDirError
+
     cfg = load_config(args.config)
     out = Path(args.output) if args.output else Path("generated") / cfg.name
     try:
@@ -99,6 +101,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
     except BuildError as exc:
         print(f"empc: build failed, nothing written: {exc}", file=sys.stderr)
         return 1
+    except OutputDirError as exc:
+        print(f"empc: error: {exc}", file=sys.stderr)
+        return 2
     print(f"empc build {cfg.source} → {out} ({res.seconds:.1f} s)")
     head = f"{'phase':<14} {'p':>3} {'n':>3} {'m':>4} {'regions':>8} {'laws':>6} {'depth':>6} {'nodes':>6} {'planes':>7} {'bytes':>8} {'MACs':>6} {'solve s':>8}"
     print(head)
@@ -159,7 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     bp = sub.add_parser("build", help="generate the explicit-MPC controller C from a config")
     bp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped nutrunner)")
     bp.add_argument("-o", "--output", default=None, metavar="DIR",
-                    help="output folder (default: generated/<name>); replaced atomically")
+                    help="output folder (default: generated/<name>): new, empty, or one empc wrote (its build.json); "
+                         "replaced atomically")
     bp.add_argument("--progress", action="store_true", help="show the mpQP solver's progress bar")
     bp.set_defaults(func=_cmd_build)
     rp = sub.add_parser("report", help="co-simulate the built C and write an HTML/Markdown report")

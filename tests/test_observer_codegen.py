@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 from types import SimpleNamespace
 
@@ -92,12 +93,13 @@ def test_tables_hold_the_quantised_integers(design):
 
 def test_write_directory_is_atomic(tmp_path):
     out = tmp_path / "gen"
-    write_directory(out, {"a.h": "x\n", "a.c": "y\n"})
-    assert sorted(p.name for p in out.iterdir()) == ["a.c", "a.h"]
+    mark = lambda *f: json.dumps({"empc_version": "0", "files": list(f)})  # noqa: E731
+    write_directory(out, {"a.h": "x\n", "a.c": "y\n", "build.json": mark("a.h", "a.c")})
+    assert sorted(p.name for p in out.iterdir()) == ["a.c", "a.h", "build.json"]
     # a failing write leaves the previous output untouched and no temporary directory behind
     with pytest.raises(TypeError):
         write_directory(out, {"b.h": "ok\n", "b.c": None})
-    assert sorted(p.name for p in out.iterdir()) == ["a.c", "a.h"]
+    assert sorted(p.name for p in out.iterdir()) == ["a.c", "a.h", "build.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gen"]
     # a failing first render leaves nothing at all
     with pytest.raises(TypeError):
@@ -105,10 +107,15 @@ def test_write_directory_is_atomic(tmp_path):
     assert not (tmp_path / "new").exists()
     with pytest.raises(ValueError, match="plain file name"):
         write_directory(out, {"../evil.c": ""})
-    # a successful re-render replaces the directory in one step
-    write_directory(out, {"c.c": "z\n"})
-    assert [p.name for p in out.iterdir()] == ["c.c"]
+    # a successful re-render replaces the (empc-marked) directory in one step
+    write_directory(out, {"c.c": "z\n", "build.json": mark("c.c")})
+    assert sorted(p.name for p in out.iterdir()) == ["build.json", "c.c"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gen"]
+    # a folder without empc's marker is never replaced (tests/test_outdir.py has the rest)
+    write_directory(tmp_path / "bare", {"d.c": "w\n"})
+    with pytest.raises(ValueError, match="not written by empc"):
+        write_directory(tmp_path / "bare", {"d.c": "v\n"})
+    assert (tmp_path / "bare" / "d.c").read_text() == "w\n"
 
 
 def _reset(R, r=None, E=None, ny=1):

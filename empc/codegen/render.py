@@ -18,8 +18,6 @@ import hashlib
 import json
 import math
 import os
-import shutil
-import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -161,32 +159,11 @@ def runtime_sources(names: Iterable[str]) -> dict[str, str]:
 def write_directory(out_dir: str | os.PathLike, files: Mapping[str, str]) -> Path:
     """Write ``files`` (name → text) as the directory ``out_dir``, atomically.
 
-    The files are written into a fresh temporary directory beside ``out_dir``; only when all
-    are written is it renamed to ``out_dir`` (an existing ``out_dir`` is moved aside first
-    and removed afterwards). On any error the temporary directory is removed, so nothing
-    partial is left. Names must be plain file names (no directories).
+    The one implementation is :func:`empc.outdir.write_output_dir`: ``out_dir`` is replaced
+    only when it is empty or a folder empc wrote (its ``build.json`` marker); the files are
+    written into a fresh temporary directory beside it (permissions from the umask), which is
+    then renamed into place, so a failed render leaves nothing behind.
     """
-    out = Path(out_dir)
-    for name in files:
-        if not name or Path(name).name != name or name in (".", ".."):
-            raise ValueError(f"files: {name!r} is not a plain file name")
-    parent = out.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-    old = None
-    try:
-        for name, text in files.items():
-            (tmp / name).write_text(text, encoding="utf-8", newline="\n")
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.rmdir(old)
-            os.rename(out, old)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if old is not None and old.exists() and not out.exists():
-            os.rename(old, out)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    return out
+    from ..outdir import write_output_dir
+
+    return write_output_dir(out_dir, files)
