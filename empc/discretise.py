@@ -22,7 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
+
+from .canonical import expm  # deterministic (no BLAS): the same bits on every CPU
 
 __all__ = ["DiscreteModel", "zoh", "discretise", "with_output_delay", "delay_samples"]
 

@@ -11,6 +11,7 @@ import pytest
 from empc.explicit import (NO_LAW, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_MEAS_NAN, Budget,
                            BudgetExceededError, build_tree, clip_saturated, first_move_law,
                            merge_laws, simplify)
+from empc.canonical import law_rounding_bound
 from empc.explicit.geometry import box_map, to_t
 from empc.explicit.sampling import facet_samples, region_samples
 from empc.mpqp import MPQPSolution, solve
@@ -21,6 +22,11 @@ def _solve(prob):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return solve(prob)
+
+
+def _canon_tol(tree):
+    """What the canonical rounding of the tree's laws may change (empc.canonical)."""
+    return law_rounding_bound(tree.K, tree.k, tree.law_center, tree.theta_min, tree.theta_max)
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +132,11 @@ def test_tree_is_exact_on_random_feasible_points(di5):
     np.testing.assert_array_equal(tree.walk(Th[ok]), pwa.region_law[idx[ok]])
     U, law, st = tree.evaluate_batch(Th)
     z = np.clip(sol.evaluate_batch(Th[ok])[:, 0], -1, 1)
-    assert np.abs(U[ok, 0] - z).max() < 1e-12
+    # the tables are canonical (empc.canonical: rows kept to 2^-28 of their scale, so that every
+    # BLAS kernel writes the same bytes): exact to that rounding, and it is not zero
+    tol = _canon_tol(tree)
+    assert 1e-12 < tol < 1e-6
+    assert np.abs(U[ok, 0] - z).max() <= tol
     # the runtime flags exactly the infeasible part of the box
     assert (~ok).sum() > 1000
     np.testing.assert_array_equal((st & STATUS_FALLBACK) > 0, ~ok)
@@ -155,7 +165,7 @@ def test_on_facets_the_tree_picks_one_of_the_two_laws_and_the_law_is_continuous(
     z = np.clip(sol.evaluate_batch(Th)[:, 0], -1, 1)
     feas = ~np.isnan(z)
     assert feas.sum() > 100
-    assert np.abs(U[feas, 0] - z[feas]).max() < 1e-9
+    assert np.abs(U[feas, 0] - z[feas]).max() <= _canon_tol(tree)  # canonical tables (see above)
     assert np.all(st[feas] & STATUS_FALLBACK == 0)
 
 

@@ -97,6 +97,13 @@ def _box_points(case, n, seed, spread=0.0):
     return lo - spread * w + (1 + 2 * spread) * w * rng.random((n, case.tree.p))
 
 
+def _canon_tol(tree):
+    """The canonical rounding of the law tables (empc.canonical: every BLAS kernel writes the
+    same bytes) moves the law by at most this bound; the QP is solved to ~1e-9 besides."""
+    from empc.canonical import law_rounding_bound
+    return law_rounding_bound(tree.K, tree.k, tree.law_center, tree.theta_min, tree.theta_max)
+
+
 def _rel(a, b, scale):
     return float((np.abs(a - b) / np.maximum(np.abs(b), scale)).max())
 
@@ -111,7 +118,7 @@ def test_three_way_inside_the_box(mpc):
     U_py, law_py, st_py = mpc.tree.evaluate_batch(Th)
     # online: the condensed QP (DAQP) at every point
     U_qp = np.array([cm.first_move(th, solve_condensed(cm, th)[0]) for th in Th])
-    assert np.abs(U_py - U_qp).max() < 1e-8
+    assert np.abs(U_py - U_qp).max() < 1e-8 + _canon_tol(mpc.tree)
     # C float32 against the Python law: 1e-4 relative (scale: the output range)
     U_c, law_c, st_c = mpc.c.eval_f32(Th)
     assert _rel(U_c, U_py, 1.0) < 1e-4
@@ -131,7 +138,7 @@ def test_three_way_on_region_boundaries(mpc):
     cm = mpc.cmpc
     U_py, _, st_py = mpc.tree.evaluate_batch(Th)
     U_qp = np.array([cm.first_move(th, solve_condensed(cm, th)[0]) for th in Th])
-    assert np.abs(U_py - U_qp).max() < 1e-8
+    assert np.abs(U_py - U_qp).max() < 1e-8 + _canon_tol(mpc.tree)
     U_c, _, st_c = mpc.c.eval_f32(Th)
     assert _rel(U_c, U_py, 1.0) < 1e-4
     np.testing.assert_array_equal(st_c, st_py)
@@ -156,7 +163,7 @@ def test_three_way_outside_the_box_is_clamped(mpc):
         u_cvx, _ = solve_direct(mpc.spec, mpc.model, Tc[i])
         assert abs(u_cvx[0, 0] - U_c[i, 0]) < 1e-4
     U_qp = np.array([cm.first_move(th, solve_condensed(cm, th)[0]) for th in Tc[out]])
-    assert np.abs(U_py[out] - U_qp).max() < 1e-8
+    assert np.abs(U_py[out] - U_qp).max() < 1e-8 + _canon_tol(mpc.tree)
 
 
 def test_float32_c_is_bit_exact_with_the_python_float32_model(mpc, di5, hp60):

@@ -70,9 +70,15 @@ def test_rebuilt_tightening_mpqp_equals_the_shipped_one(model, variant, sizes):
     np.testing.assert_allclose(c.mpqp.theta_min, ref.theta_min, rtol=1e-15)
     np.testing.assert_allclose(c.mpqp.theta_max, ref.theta_max, rtol=1e-15)
     # Same cost normalisation (largest diagonal of the scaled Hessian = 1), same row order
-    # and row normalisation: every array agrees to rounding.
+    # and row normalisation: every array agrees to rounding. Its entries are sums of up to
+    # Hp·n ≈ 420 products with powers Φ^k, k ≤ Hp = 60: the float64 forward error of such a
+    # sum is about k·n·u·Σ|terms| ≈ 60·7·1.1e-16·(Σ|terms| ≲ 1e3 of the array's largest
+    # entry) ≈ 5e-11 of that entry, whatever the BLAS kernel or ZOH method (measured: 4e-12
+    # to 8e-12 between the Haswell and SkylakeX kernels); 1e-10 of the array's largest entry.
     for k in ("H", "f", "F", "A", "b", "B"):
-        np.testing.assert_allclose(getattr(c.mpqp, k), getattr(ref, k), rtol=0, atol=1e-12, err_msg=k)
+        r = getattr(ref, k)
+        np.testing.assert_allclose(getattr(c.mpqp, k), r, rtol=0, atol=1e-10 * max(np.abs(r).max(), 1e-300),
+                                   err_msg=k)
     # The reference's four zero rows of A are our step-0 parameter-set rows.
     assert c.row_labels[-4:] == ("T_t[0] <= 80 (hard)", "T_t[0] >= -40 (hard)",
                                  "T_spring[0] <= 80 (hard)", "T_spring[0] >= -40 (hard)")

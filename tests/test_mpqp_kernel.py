@@ -40,6 +40,19 @@ def test_kernel_is_built_and_used_here():
     assert _solver._Explorer(random_mpqp(3, 8, 20, seed=0), tuning={"c_kernel": False})._kern is None
 
 
+def _same_polytope(E1, e1, E2, e2, prob, what, tol=1e-7):
+    """{E1 θ <= e1} and {E2 θ <= e2} (inside the parameter box) are the same set, to ``tol`` in
+    the units of unit-norm rows: max over one of each row of the other is at most its bound."""
+    from scipy.optimize import linprog
+    bounds = list(zip(prob.theta_min, prob.theta_max))
+    for (Ea, ea), (Eb, eb) in (((E1, e1), (E2, e2)), ((E2, e2), (E1, e1))):
+        for row, rhs in zip(Eb, eb):
+            nrm = np.linalg.norm(row)
+            res = linprog(-row / nrm, A_ub=Ea, b_ub=ea, bounds=bounds, method="highs")
+            assert res.status == 0, (what, res.message)
+            assert -res.fun <= rhs / nrm + tol, (what, -res.fun - rhs / nrm)
+
+
 @pytest.mark.parametrize("name", list(PROBLEMS))
 def test_c_kernel_gives_the_numpy_partition(name):
     prob = PROBLEMS[name]()
@@ -54,12 +67,11 @@ def test_c_kernel_gives_the_numpy_partition(name):
         scale = 1.0 + np.abs(r.K).max() + np.abs(r.k).max()
         assert np.abs(r.K - q.K).max() <= 1e-9 * scale, AS
         assert np.abs(r.k - q.k).max() <= 1e-9 * scale, AS
-        # the same facets (as unit rows [E e], in any order)
-        R = np.column_stack([r.E, r.e]) / np.linalg.norm(r.E, axis=1, keepdims=True)
-        Q = np.column_stack([q.E, q.e]) / np.linalg.norm(q.E, axis=1, keepdims=True)
-        assert R.shape == Q.shape, AS
-        d = np.abs(R[:, None, :] - Q[None, :, :]).max(axis=2)
-        assert d.min(axis=1).max() <= 1e-7 and d.min(axis=0).max() <= 1e-7, AS
+        # the same polytope: every facet row of one is valid on the other (an LP each way).
+        # The count of facet rows is not invariant: a row that is redundant or touches the
+        # region in a lower-dimensional face is kept or dropped depending on rounding at
+        # the last bit of the BLAS kernel (15 vs 17 rows on Haswell vs SkylakeX).
+        _same_polytope(r.E, r.e, q.E, q.e, prob, AS)
     rep = verify(prob, sol, n_samples=2000, seed=2, domain="feasible" if "nutrunner" in name else "box")
     assert rep.n_uncovered == 0 and rep.n_overlap_conflicts == 0 and rep.max_rel_error <= 1e-6, rep
 

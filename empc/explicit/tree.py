@@ -563,14 +563,44 @@ def build_tree(pwa: PiecewiseAffineLaw, *, u_safe=None, budget: Budget | None = 
     if max(len(used_planes), feas_t.shape[0]) > UINT16_MAX:
         raise BudgetExceededError("more than 65535 hyperplanes or feasibility rows (uint16 count)")
     law_center = c + s * np.where(np.isfinite(lo), (lo + hi) / 2.0, 0.0)
+    # canonical tables (empc.canonical): rows rounded at 2^-28 of their scale over the box,
+    # the (arbitrary) law centres to 2^-16 of the box: the same bytes on every BLAS kernel
+    a_th, b_th, g_th, h_th, K, k, law_center = _canonical_tables(
+        pwa, a_th, b_th, g_th, h_th, law_center, s * (hi - lo) / 2.0)
     stats = TreeStats.compute(p, nu, R, pwa.n_laws, depth_max, len(nodes_index), n_leaves,
                               len(used_planes), feas_t.shape[0])
     budget.check("max_bytes", stats.bytes_f32)
     return LawTree(theta_min=pwa.theta_min, theta_max=pwa.theta_max,
                    planes=np.hstack([a_th, b_th[:, None]]), node_index=node_index,
-                   node_jump=node_jump, K=pwa.K, k=pwa.k, law_center=law_center,
+                   node_jump=node_jump, K=K, k=k, law_center=law_center,
                    feas=np.hstack([g_th, h_th[:, None]]), feas_tol=float(feas_tol),
                    u_min=pwa.u_min, u_max=pwa.u_max, u_safe=u_safe, stats=stats, pwa=pwa)
+
+
+def _canonical_tables(pwa, a_th, b_th, g_th, h_th, law_center, half_width):
+    """The tree's tables made canonical (:func:`empc.canonical.canonical_rows`).
+
+    Each row of ``a·θ - b`` and ``g·θ - h`` keeps its terms to 2^-28 of the row's scale over
+    the box ``|θ_j| <= r_j`` (the C evaluates them so). The laws are evaluated centred,
+    ``K (θ - c) + (K c + k)``, so their rows are rounded in that form with the half-widths
+    ``w_j`` of the law's regions as the scales (``k`` is then ``(K c + k) - K c``). The law
+    centres are rounded first, to 2^-16 of the box widths (any centre near the regions will do).
+    """
+    from ..canonical import canonical_center, canonical_rows
+
+    lo, hi = np.asarray(pwa.theta_min, float), np.asarray(pwa.theta_max, float)
+    r = np.maximum(np.abs(lo), np.abs(hi))
+    r = np.where(np.isfinite(r) & (r > 0), r, 1.0)
+    a_th, b_th = canonical_rows(a_th, r, b_th) if a_th.size else (a_th, b_th)
+    g_th, h_th = canonical_rows(g_th, r, h_th) if g_th.size else (g_th, h_th)
+    centre = canonical_center(law_center, lo, hi)
+    K, k = np.array(pwa.K, float), np.array(pwa.k, float)
+    for l in range(K.shape[0]):
+        w = np.where(np.isfinite(half_width[l]) & (half_width[l] > 0), half_width[l], r)
+        kc = np.einsum("ij,j->i", K[l], centre[l]) + k[l]
+        K[l], kc = canonical_rows(K[l], w, kc)
+        k[l] = kc - np.einsum("ij,j->i", K[l], centre[l])
+    return a_th, b_th, g_th, h_th, K, k, centre
 
 
 def _cell(Pt, path, Bx, bx):

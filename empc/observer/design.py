@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
+from ..canonical import GAIN_ROW_BITS, canonical_rows, refine_dare
 from ..discretise import delay_samples, zoh
 
 __all__ = [
@@ -318,6 +319,7 @@ def kalman_gain(Phi: np.ndarray, C: np.ndarray, Qw: np.ndarray, Rv: np.ndarray,
     Q_s = Tm @ Qw @ Tm
     try:
         Pz = solve_discrete_are(Phi_s.T, C_s.T, Q_s, Rv)
+        Pz = refine_dare(Phi_s, C_s, Q_s, Rv, Pz)  # QZ is kernel-dependent at 1e-7: empc.canonical
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ValueError(f"Qw/Rv: the Riccati equation has no stabilising solution ({exc})") from None
     P = Ps @ Pz @ Ps
@@ -420,6 +422,9 @@ def design_observer(name: str, modes: Sequence[ModeSpec], measurement: Measureme
             L, P = kalman_gain(Phi, C, Qw, Rv, np.array(xr))
         except ValueError as exc:
             raise ValueError(f"{where}.{exc}") from None
+        # the gain's rows on a grid of their scale over the innovation range: empc.canonical
+        ylim = np.maximum(np.abs(measurement.lo), np.abs(measurement.hi))
+        L, _ = canonical_rows(L, np.where(ylim > 0, ylim, 1.0), bits=GAIN_ROW_BITS)
         Ae = (np.eye(n) - L @ C) @ Phi
         rho = float(max(abs(np.linalg.eigvals(Ae))))
         arrs = [Phi, Gam, gam, L, P, np.linalg.matrix_power(Phi, d)]

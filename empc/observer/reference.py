@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..canonical import matmul as _mm
 from .design import ObserverDesign
 
 __all__ = ["STATUS", "FloatObserver", "measurement_validity", "delay_operators", "reset_rows",
@@ -156,7 +157,8 @@ def delay_operators(mode, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     so the delay prediction of a window without a reset is one ``n×n`` matvec, ``L·m``
     input columns and a constant instead of ``L`` successive steps. The powers are formed in
-    float64 (:math:`\\Phi^{k+1} = \\Phi\\,\\Phi^k`) and rounded once to the runtime's precision.
+    float64 (:math:`\\Phi^{k+1} = \\Phi\\,\\Phi^k`, by :func:`empc.canonical.matmul`: the same bits on
+    every BLAS kernel) and rounded once to the runtime's precision.
     ``P[0]``, the last block of ``W`` and ``c[0]`` are :math:`\\Phi, \\Gamma, \\gamma` exactly.
     """
     Phi = np.asarray(mode.Phi, np.float64)
@@ -170,10 +172,10 @@ def delay_operators(mode, d: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     Pk = np.eye(n)             # Phi^(L-1)
     ck = np.zeros(n)
     for L in range(1, dd + 1):
-        W[:, (dd - L) * m:(dd - L + 1) * m] = Pk @ Gam      # Phi^(L-1) Gamma
-        ck = ck + Pk @ gam
+        W[:, (dd - L) * m:(dd - L + 1) * m] = _mm(Pk, Gam)      # Phi^(L-1) Gamma
+        ck = ck + _mm(Pk, gam[:, None])[:, 0]
         c[L - 1] = ck
-        Pk = Phi @ Pk
+        Pk = _mm(Phi, Pk)
         P[L - 1] = Pk
     return P, W, c
 
@@ -215,13 +217,13 @@ def tagged_window_operators(design: ObserverDesign, k: int, dtype=np.float32):
             P2, W2, c2 = Pt[L2 - 1], Wt[:, (d - L2) * m:], ct[L2 - 1]
         else:
             P2, W2, c2 = np.eye(tgt.n), np.zeros((tgt.n, 0)), np.zeros(tgt.n)
-        G = np.hstack([P2 @ R @ P1, P2 @ R @ W1, W2])
-        g = P2 @ (R @ c1 + r) + c2
-        O = np.hstack([E @ P1, E @ W1, np.zeros((design.ny, L2 * m))])
-        o = E @ c1 + s
+        G = np.hstack([_mm(P2, R, P1), _mm(P2, R, W1), W2])
+        g = _mm(P2, _mm(R, c1[:, None])[:, 0][:, None] + r[:, None])[:, 0] + c2
+        O = np.hstack([_mm(E, P1), _mm(E, W1), np.zeros((design.ny, L2 * m))])
+        o = _mm(E, c1[:, None])[:, 0] + s
         out.append((G.astype(f), g.astype(f), [(i, O[i].astype(f), f(o[i])) for i in chans]))
-    Q = np.hstack([R @ Ps[0], R @ Ws[:, (d - 1) * m:]])
-    q = R @ cs[0] + r
+    Q = np.hstack([_mm(R, Ps[0]), _mm(R, Ws[:, (d - 1) * m:])])
+    q = _mm(R, cs[0][:, None])[:, 0] + r
     return out, (Q.astype(f), q.astype(f))
 
 
