@@ -30,7 +30,8 @@ from .mpqp import solve
 from .mpqp.solution import MPQPSolution
 
 __all__ = ["BuildError", "PhaseDesign", "design_phase", "design_phases", "python_controller",
-           "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts"]
+           "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts",
+           "q31_float_bound"]
 
 
 class BuildError(RuntimeError):
@@ -244,6 +245,30 @@ class BuildResult:
     fixed: tuple | None = None
 
 
+def q31_float_bound(fixed) -> np.ndarray:
+    """Bound on the output error of a Q31 law as the controller calls it, through its float adapter.
+
+    The adapter (``templates/controller.c.j2``, ``empc_ctl_theta_q31``/``empc_ctl_u_f32``) rounds
+    each float32 parameter to its Q31 integer, :math:`X_j = \\mathrm{rnd}(\\theta_j 2^{31-E_j})`,
+    runs the Q31 law and returns :math:`u_i = \\mathrm{fl}_{32}(U_i)\\,2^{F_i-31}`. Against the
+    float64 law at the float32 parameter,
+
+    .. math::
+
+        |u_i - u_i^{\\mathrm{law}}(\\theta)| \\le b_i
+            + \\max_\\ell \\sum_j |K_{\\ell ij}|\\, 2^{E_j-32} + 2^{F_i-25},
+
+    with :math:`b_i` the Q31 law's own bound at Q31 parameters (:attr:`FixedLaw.bound`), the
+    second term the parameter rounding (half a Q31 step, through the largest gain: the law is
+    continuous and piecewise affine) and the third the float32 rounding of :math:`|U_i| < 2^{31}`
+    (half an ulp, :math:`2^{6}` Q31 steps; the power-of-two unscaling is exact).
+    """
+    K = np.abs(np.asarray(fixed.tree.K, float))
+    step = 2.0 ** (np.asarray(fixed.theta_exp, float) - 32)
+    theta_term = (K @ step).max(axis=0) if K.size else np.zeros(len(fixed.u_exp))
+    return np.asarray(fixed.bound, float) + theta_term + 2.0 ** (np.asarray(fixed.u_exp, float) - 25)
+
+
 def controller_parts(cfg: Config, designs, trees, fixed=None):
     """The renderer's view of the phases and switches (see :mod:`empc.codegen.controller`)."""
     from .codegen.controller import ControllerPhase, ControllerSwitch
@@ -304,7 +329,7 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
             "tree_nodes": t.stats.n_nodes, "hyperplanes": t.stats.n_planes,
             "table_bytes": t.stats.bytes_q31 if q31 else t.stats.bytes_f32,
             "law_format": cfg.controller.law_format,
-            **({"q31_error_bound": [float(b) for b in f.bound]} if f is not None else {}),
+            **({"q31_error_bound": [float(b) for b in q31_float_bound(f)]} if f is not None else {}),
             "worst_case_macs": t.stats.macs, "solver_warnings": list(d.warnings),
         } for d, t, f in zip(designs, trees, fixed or (None,) * len(trees))],
         "switches": [{"name": s.name, "from": s.source, "to": s.target,

@@ -195,6 +195,7 @@ def test_bad_clock_in_api():
         bench.run_bench(load_config(), clock_mhz=float("nan"))
 
 
+@pytest.mark.slow
 def test_bench_runs_a_q31_controller(tools, tmp_path):
     """law_format = "q31": the laws are driven through the controller's float adapter (the
     path the step takes), and the target computes what the cffi build computes."""

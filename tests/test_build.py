@@ -19,7 +19,6 @@ from empc.mpc import solve_condensed, solve_direct
 from empc.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
-GENERATED = ROOT / "generated" / "nutrunner"
 
 
 @pytest.fixture(scope="module")
@@ -79,16 +78,22 @@ class _CvxQP:
         return self.cmpc.first_move(theta, self.z.value)
 
 
-def _c_eval(ffi, lib, fname, Theta, nu):
+def _c_eval(ffi, lib, fname, Theta, nu, with_law=False):
+    """The compiled law at each row: ``(U, status)`` (and the law index with ``with_law``)."""
     fn = getattr(lib, fname)
-    X = np.ascontiguousarray(Theta, dtype=np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        X = np.ascontiguousarray(Theta, dtype=np.float32)
     U = np.zeros((X.shape[0], nu), dtype=np.float32)
     st = np.zeros(X.shape[0], dtype=np.int64)
+    law = np.zeros(X.shape[0], dtype=np.int64)
     xb, ub = ffi.cast("float32_t *", ffi.from_buffer(X)), ffi.cast("float32_t *", ffi.from_buffer(U))
     li = ffi.new("uint16_t *")
     p = X.shape[1]
     for n in range(X.shape[0]):
         st[n] = fn(xb + n * p, ub + n * nu, li)
+        law[n] = li[0]
+    if with_law:
+        return U, st, law
     return U.astype(float), st
 
 
@@ -121,6 +126,7 @@ def _samples(d, rng, n):
     return inside, np.array(bnd)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("phase", ["rundown", "tightening", "shutoff", "release"])
 def test_three_way_per_phase(built, c_laws, phase):
     cfg, res = built
@@ -143,7 +149,10 @@ def test_three_way_per_phase(built, c_laws, phase):
         # 3. the compiled C law
         u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", pts, tree.n_u)
         assert np.abs(u_py - u_qp).max() <= 1e-6 * scale, name
-        assert np.abs(u_c - u_py).max() <= 1e-4 * scale, name
+        u32, _, st32 = tree.evaluate_batch_f32(pts)
+        np.testing.assert_array_equal(u_c, u32, err_msg=name)  # bit for bit the float32 model
+        np.testing.assert_array_equal(st_c, st32, err_msg=name)
+        assert np.abs(u32 - u_qp).max() <= 1e-4 * scale, name  # float32 path against the MPC
         assert not (st_c & (1 << 6)).any(), f"{name}: C fell back at a feasible point"
     # the same QP in cvxpy + Clarabel (an independent interior-point solver) on 1000 points
     cvx = _CvxQP(d.cmpc)
@@ -162,21 +171,149 @@ def test_three_way_per_phase(built, c_laws, phase):
     out = lo - 0.5 * (hi - lo) + 2.0 * (hi - lo) * rng.random((2000, lo.size))
     u_py, _, st_py = tree.evaluate_batch(out)
     u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", out, tree.n_u)
-    assert np.abs(u_c - u_py).max() <= 1e-4 * scale
+    u32, _, st32 = tree.evaluate_batch_f32(out)
+    np.testing.assert_array_equal(u_c, u32)
+    np.testing.assert_array_equal(st_c, st32)
     assert (st_c & (1 << 5)).mean() > 0.9 and np.all(u_c >= u_lo - 1e-6) and np.all(u_c <= u_hi + 1e-6)
-    # NaN parameters give the safe output and a flag
+    # NaN parameters give the safe output and a flag (per channel: test_three_way_on_every_region)
     nan = np.full((1, lo.size), np.nan)
     u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", nan, tree.n_u)
-    assert np.isfinite(u_c).all() and st_c[0] & (1 << 1)
+    np.testing.assert_array_equal(u_c[0], np.asarray(tree.u_safe, np.float32))
+    assert st_c[0] & (1 << 1)
+
+
+def _region_points(tree, inset=1e-5):
+    """Every region of the tree's partition (within the box): its Chebyshev centre, and per
+    facet (box faces included) a point ``inset`` (normalised units) inside the region from the facet's own
+    Chebyshev centre. Returns ``(centres, region index per centre, near-facet points, the
+    centres' radii)``."""
+    from empc.explicit.geometry import box_map, to_t
+    from empc.mpqp.lp import chebyshev
+    pwa = tree.pwa
+    c, s = box_map(pwa.theta_min, pwa.theta_max)
+    centres, which, near, radius = [], [], [], []
+    for i, (Ei, ei) in enumerate(zip(pwa.E, pwa.e)):
+        Et, et = to_t(Ei, ei, c, s)
+        # the region inside the box |t| <= 1 (a region's rows leave the box faces out)
+        I = np.eye(pwa.p)
+        Et, et = np.vstack([Et, I, -I]), np.concatenate([et, np.ones(2 * pwa.p)])
+        ctr, r = chebyshev(np.ascontiguousarray(Et), np.ascontiguousarray(et), rmax=2.0)
+        assert ctr is not None and r > 0, f"region {i} has no interior"
+        centres.append(c + s * ctr)
+        which.append(i)
+        radius.append(r)
+        for j in range(Et.shape[0]):
+            a = Et[j]
+            if np.linalg.norm(a) == 0:
+                continue
+            keep = np.arange(Et.shape[0]) != j
+            fc, fr = chebyshev(np.ascontiguousarray(Et[keep]), np.ascontiguousarray(et[keep]),
+                               eq_row=a, eq_rhs=float(et[j]), rmax=2.0)
+            if fc is None or not fr > 2 * inset:
+                continue  # a facet piece thinner than the inset
+            pt = fc - inset * a
+            if np.all(Et @ pt <= et):
+                near.append(c + s * pt)
+    return np.array(centres), np.array(which), np.array(near).reshape(-1, pwa.p), np.array(radius)
+
+
+@pytest.mark.parametrize("phase", ["rundown", "tightening", "shutoff", "release"])
+def test_three_way_on_every_region(built, c_laws, phase):
+    """Every region of the phase: at its Chebyshev centre and near each of its facets, the MPC
+    solved online, the Python explicit law and the compiled C agree — the C bit for bit with
+    the float32 model of the law (tables, tree walk, one rounding per operation); a NaN or
+    ±Inf in any single channel gives the safe output and the flag."""
+    from empc.canonical import law_rounding_bound
+    from empc.explicit.tree import STATUS_FALLBACK, STATUS_MEAS_NAN
+    cfg, res = built
+    k = [d.spec.name for d in res.designs].index(phase)
+    d, tree = res.designs[k], res.trees[k]
+    ffi, lib = c_laws
+    fname = f"{cfg.name}_{phase}_law_step_f32"
+    centres, which, near, radius = _region_points(tree)
+    assert len(which) == tree.stats.n_regions == len(tree.pwa.E)  # every region, once
+    assert near.shape[0] >= (0 if tree.stats.n_regions == 1 else 2 * tree.stats.n_regions)
+    u_lo = np.array([i.lower for i in d.spec.mpc.inputs])
+    u_hi = np.array([i.upper for i in d.spec.mpc.inputs])
+    scale = max(abs(u_lo).max(), abs(u_hi).max())
+    # the tree walk finds each region's own law at its centre
+    np.testing.assert_array_equal(tree.walk(centres), tree.pwa.region_law[which])
+    tol = 1e-6 * scale + law_rounding_bound(tree.K, tree.k, tree.law_center, tree.theta_min, tree.theta_max)
+    for name, pts in (("centres", centres), ("near facets", near)):
+        if not len(pts):
+            continue
+        # 1. the MPC solved online (DAQP on the condensed QP), saturated like the law
+        u_qp = np.array([np.clip(d.cmpc.first_move(t, solve_condensed(d.cmpc, t)[0]), u_lo, u_hi) for t in pts])
+        # 2. the Python explicit law (float64) and its float32 model
+        u_py, _, st_py = tree.evaluate_batch(pts)
+        u32, law32, st32 = tree.evaluate_batch_f32(pts)
+        # 3. the compiled C law
+        u_c, st_c, law_c = _c_eval(ffi, lib, fname, pts, tree.n_u, with_law=True)
+        assert np.abs(u_py - u_qp).max() <= tol, name
+        assert np.all(st_py == 0) and np.all(st_c == 0), f"{name}: a flag at a feasible point"
+        np.testing.assert_array_equal(u_c, u32, err_msg=name)      # bit for bit
+        np.testing.assert_array_equal(law_c, law32, err_msg=name)
+        np.testing.assert_array_equal(st_c, st32, err_msg=name)
+        # float32 against float64 evaluation of the law float32 chose: K (θ - c) + (K c + k)
+        # with θ, the tables and each product and sum rounded to float32 (p + 4 roundings of
+        # at most 2^-24 of the terms' magnitudes); saturation only shrinks the difference
+        Kl, cl = tree.K[law32], tree.law_center[law32]
+        kc = np.einsum("nij,nj->ni", Kl, cl) + tree.k[law32]
+        u64 = np.clip(np.einsum("nij,nj->ni", Kl, pts - cl) + kc, u_lo, u_hi)
+        mag = np.einsum("nij,nj->ni", np.abs(Kl), np.abs(pts) + np.abs(pts - cl)) + np.abs(kc)
+        assert np.all(np.abs(u32 - u64) <= (tree.p + 4) * 2.0 ** -24 * mag), name
+        # float32 walks to the float64 law: always at the centres of regions that are not
+        # thin (radius > 1e-3 normalised), nearly always elsewhere (a float32 plane test
+        # flips within its rounding of a hyperplane, where the laws agree by continuity)
+        _, law64, _ = tree.evaluate_batch(pts)
+        if name == "centres":
+            np.testing.assert_array_equal(law32[radius > 1e-3], law64[radius > 1e-3])
+        assert np.mean(law32 == law64) >= 0.99, name
+        # the whole float32 path against the MPC: within 1e-4 of the output range
+        assert np.abs(u32 - u_qp).max() <= 1e-4 * scale, name
+    # a non-finite reading in any one channel: the safe output, exactly, and the flag
+    safe = np.asarray(tree.u_safe, np.float32)
+    for j in range(tree.p):
+        for bad in (np.nan, np.inf, -np.inf):
+            th = centres[:1].copy()
+            th[0, j] = bad
+            u_c, st_c, law_c = _c_eval(ffi, lib, fname, th, tree.n_u, with_law=True)
+            u32, _, st32 = tree.evaluate_batch_f32(th)
+            np.testing.assert_array_equal(u_c[0], safe, err_msg=f"channel {j} = {bad}")
+            np.testing.assert_array_equal(u32[0], safe)
+            assert st_c[0] & STATUS_MEAS_NAN and st_c[0] & STATUS_FALLBACK, (j, bad, st_c[0])
+            assert st_c[0] == st32[0]
+
+
+def _committed_generated():
+    """``{file name: text}`` of generated/nutrunner as committed (``git HEAD``), not as the
+    working tree holds it: the README runs `empc build` first, which rewrites the folder."""
+    import subprocess
+    git = ["git", "-C", str(ROOT)]
+    try:
+        names = subprocess.run(git + ["ls-tree", "--name-only", "HEAD", "generated/nutrunner/"],
+                               capture_output=True, text=True, check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError) as exc:
+        pytest.skip(f"not a git checkout, the committed generated/nutrunner cannot be read: {exc}")
+    out = {}
+    for path in names:
+        out[Path(path).name] = subprocess.run(git + ["show", f"HEAD:{path}"], capture_output=True,
+                                              check=True).stdout.decode("utf-8")
+    return out
 
 
 def test_generated_folder_is_reproduced_byte_for_byte(built):
+    """A fresh build equals the committed folder on any BLAS kernel and thread count (.ci/run
+    runs this under two OPENBLAS_CORETYPE values; empc.canonical makes the tables canonical)."""
     _, res = built
-    assert GENERATED.is_dir(), "generated/nutrunner is missing: run `empc build`"
-    committed = {p.name: p.read_text() for p in GENERATED.iterdir() if p.is_file()}
+    committed = _committed_generated()
+    assert committed, "generated/nutrunner is not committed"
     assert sorted(committed) == sorted(res.files)
     for name, text in res.files.items():
-        assert committed[name] == text, f"generated/nutrunner/{name} differs from a rebuild"
+        assert committed[name] == text, f"generated/nutrunner/{name} (committed) differs from a rebuild"
+    # and what the build wrote is what it returned
+    for name, text in res.files.items():
+        assert (res.out_dir / name).read_text(encoding="utf-8") == text
 
 
 def test_build_description(built):
@@ -230,6 +367,7 @@ def test_failed_build_leaves_nothing(tmp_path, capsys):
         build(parse_config(text), None)
 
 
+@pytest.mark.slow
 def test_q31_law_tables_option(built, tmp_path):
     """law_format = "q31": Q31 tables with a stated bound; the compiled controller behaves like
     the float32 one in closed loop."""
@@ -260,9 +398,37 @@ def test_q31_law_tables_option(built, tmp_path):
         u_q = fx.u_of(U)
         u_py, _, _ = t.evaluate_batch(th)
         assert np.abs(u_q - u_py).max() <= fx.bound.max() * (1 + 1e-9), d.spec.name
+    from empc.build import q31_float_bound
     from empc.campaign import compile_controller, run_mpc
     c_q = compile_controller(cfg_q, res_q, tmp_path)
     c_f = compile_controller(cfg, res, tmp_path)
+    # the float adapter the controller calls (float32 θ → Q31 → law → float32 u), at every
+    # region's centre and near its facets and at random points: bit for bit the Q31 model
+    # with the adapter's roundings, and within build.json's bound (which includes them)
+    nu = len(cfg_q.plant.input_names)
+    exceeded = []
+    for k, (d, t, fx) in enumerate(zip(res_q.designs, res_q.trees, res_q.fixed)):
+        bound = np.array(desc["phases"][k]["q31_error_bound"])
+        np.testing.assert_array_equal(bound, q31_float_bound(fx))
+        assert np.all(bound > fx.bound) and np.all(bound >= 2.0 ** (fx.u_exp - 25.0))
+        centres, _, near, _ = _region_points(t)
+        lo, hi = d.cmpc.theta_min_phys, d.cmpc.theta_max_phys
+        th = lo + (hi - lo) * rng.random((2000, lo.size))
+        th = np.vstack([centres, near, th[t.feasible(th)]]).astype(np.float32)
+        U = np.zeros((th.shape[0], nu), np.float32)
+        tb, ub = c_q.ffi.cast("float32_t *", c_q.ffi.from_buffer(th)), c_q.ffi.cast("float32_t *", c_q.ffi.from_buffer(U))
+        li = c_q.ffi.new("uint16_t *")
+        for n in range(th.shape[0]):
+            getattr(c_q.lib, f"{cfg_q.name}_phase_law")(k, tb + n * lo.size, ub + n * nu, li)
+        Uq, _, _ = fx.evaluate_batch(fx.quantise_theta(th.astype(float)))
+        expect = Uq.astype(np.float32) * np.float32(2.0) ** (fx.u_exp - 31).astype(np.float32)
+        np.testing.assert_array_equal(U, expect, err_msg=d.spec.name)
+        u_law, _, _ = t.evaluate_batch(th.astype(float))
+        err = np.abs(U.astype(float) - u_law)
+        assert np.all(err <= bound), (d.spec.name, err.max(), bound)
+        exceeded.append(bool(err.max() > fx.bound.max()))
+    # the adapter's roundings are really needed: the Q31 law's own bound is exceeded somewhere
+    assert any(exceeded), exceeded
     for seed in (0, 1):
         _, mq = run_mpc(cfg_q, c_q, seed=seed, t_final=0.3)
         _, mf = run_mpc(cfg, c_f, seed=seed, t_final=0.3)
@@ -283,10 +449,16 @@ def test_thesis_formulation_config_rebuilds_the_benchmark_mpqp():
     cm = condense(ph.mpc, discretise(A, B, C, D, cfg.Ts, state_names=names), cfg.plant.output_names)
     ref = load_npz(ROOT / "empc" / "data" / "nutrunner_tightening_thesis_mpqp.npz")
     assert cm.sizes == (9, 11, 150)
+    # to the forward error of the condensation, relative to each array's largest entry (see
+    # tests/test_mpc_nutrunner.py::test_rebuilt_tightening_mpqp_equals_the_shipped_one), not
+    # at the last bit of one BLAS kernel (an entry-wise rtol fails on near-zero entries)
     for f in ("H", "f", "F", "A", "b", "B", "theta_min", "theta_max"):
-        np.testing.assert_allclose(getattr(cm.mpqp, f), getattr(ref, f), rtol=1e-9, atol=1e-12)
+        r = getattr(ref, f)
+        np.testing.assert_allclose(getattr(cm.mpqp, f), r, rtol=0, atol=1e-10 * max(np.abs(r).max(), 1e-300),
+                                   err_msg=f)
 
 
+@pytest.mark.slow
 def test_soft_joint_config_closes_the_loop(tmp_path):
     """The thesis's soft joint (k_j = 11 Nm/rad) with its own controller, compiled C, delay and noise."""
     from empc.campaign import compile_controller, run_mpc

@@ -341,6 +341,7 @@ def oracle_case():
     return spec, model
 
 
+@pytest.mark.slow
 def test_oracle_agreement_at_random_parameters():
     spec, model = oracle_case()
     names = ("y1", "y2")

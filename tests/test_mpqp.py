@@ -256,6 +256,7 @@ def _di_delta_u_mpc(Ts, Hp):
     return condense(spec, model).mpqp
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("Ts", [1.0, 0.5])
 def test_delta_u_mpc_with_state_bounds_has_no_overlaps(Ts):
     # reported: 8 overlap conflicts (samples in two regions with different laws) at Ts = 1, Hp = 6
@@ -321,6 +322,7 @@ def test_stored_regions_lie_inside_their_true_critical_regions(make):
     assert worst <= 1e-8, worst
 
 
+@pytest.mark.slow
 def test_thin_regions_are_real_and_do_not_overlap():
     # chain of masses N = 10 has regions ~1e-7 thin.  DAQP's proximal LP returned Chebyshev
     # "balls" violating rows by ~4e-7 there, which the certificate accepted because its

@@ -7,6 +7,7 @@ import pytest
 from empc.cli import main
 
 
+@pytest.mark.slow
 def test_report_writes_html_markdown_and_plots(tmp_path, capsys, quick_run):
     out = tmp_path / "rep"
     bench = tmp_path / "bench.json"
