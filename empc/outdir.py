@@ -92,7 +92,7 @@ def check_output_dir(out_dir: str | os.PathLike, what: str = "output folder") ->
     OutputDirError
         With a one-line message naming the path and why it is refused.
     """
-    out = Path(out_dir)
+    out = Path(os.path.abspath(out_dir))  # "." and "a/.." name their folder, not ""
     if out.is_symlink():
         raise OutputDirError(f"{what}: {str(out)!r} is a symbolic link; name the folder itself")
     if out.exists():
@@ -154,7 +154,7 @@ def write_output_dir(out_dir: str | os.PathLike, files: Mapping[str, str],
         The folder is refused, or writing failed (then nothing is changed: the temporary
         folder is removed and an existing output is left as it was).
     """
-    out = Path(out_dir)
+    out = Path(os.path.abspath(out_dir))
     for name in files:
         if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
             raise ValueError(f"files: {name!r} is not a plain file name")

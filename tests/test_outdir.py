@@ -6,7 +6,6 @@ import os
 import stat
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -24,16 +23,23 @@ def _empc_folder(path: Path, files=("a.c",)) -> Path:
     return path
 
 
+@pytest.fixture
+def no_solve(monkeypatch):
+    """Fail if the build reaches its first stage (the refusal must come before the solve)."""
+    import empc.build
+
+    def solve(*a, **k):
+        raise AssertionError("the solve started although the output folder is refused")
+    monkeypatch.setattr(empc.build, "design_phases", solve)
+
+
 def _build_refused(argv, capsys):
-    """Run `empc build` and return (exit code, stderr); the solve must not have started."""
-    t0 = time.perf_counter()
+    """Run `empc build` and return (exit code, stderr)."""
     rc = main(["build", *argv])
-    err = capsys.readouterr().err
-    assert time.perf_counter() - t0 < 2.0  # refused before the solve (a build takes ~8 s)
-    return rc, err
+    return rc, capsys.readouterr().err
 
 
-def test_foreign_folder_is_refused_before_the_solve_and_left_intact(tmp_path, capsys):
+def test_foreign_folder_is_refused_before_the_solve_and_left_intact(tmp_path, capsys, no_solve):
     proj = tmp_path / "proj"
     proj.mkdir()
     cfg = proj / "my.toml"
@@ -46,7 +52,7 @@ def test_foreign_folder_is_refused_before_the_solve_and_left_intact(tmp_path, ca
     assert sorted(p.name for p in tmp_path.iterdir()) == ["proj"]  # no temporary leftovers
 
 
-def test_user_file_added_to_an_empc_folder_makes_it_foreign(tmp_path, capsys):
+def test_user_file_added_to_an_empc_folder_makes_it_foreign(tmp_path, capsys, no_solve):
     out = _empc_folder(tmp_path / "gen")
     (out / "notes.txt").write_text("mine")
     rc, err = _build_refused(["-o", str(out)], capsys)
@@ -58,7 +64,7 @@ def test_user_file_added_to_an_empc_folder_makes_it_foreign(tmp_path, capsys):
         check_output_dir(out)
 
 
-def test_a_file_as_output_is_refused(tmp_path, capsys):
+def test_a_file_as_output_is_refused(tmp_path, capsys, no_solve):
     f = tmp_path / "file.txt"
     f.write_text("keep")
     rc, err = _build_refused(["-o", str(f)], capsys)
@@ -139,3 +145,15 @@ def test_read_only_destination_gives_a_one_line_error(tmp_path):
     assert r.returncode == 2, r.stderr
     assert r.stderr.startswith("empc: error: output folder: ") and "not writable" in r.stderr
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr and r.stdout == ""
+
+
+def test_dot_names_the_current_folder(tmp_path, monkeypatch):
+    gen = _empc_folder(tmp_path / "gen")
+    monkeypatch.chdir(gen)
+    write_output_dir(".", {"n.c": "1\n", "build.json": '{"empc_version": "0", "files": ["n.c"]}'})
+    assert sorted(p.name for p in (tmp_path / "gen").iterdir()) == ["build.json", "n.c"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gen"]
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "gen" / "mine.txt").write_text("x")
+    with pytest.raises(OutputDirError, match="mine.txt"):
+        check_output_dir("gen/../gen")
