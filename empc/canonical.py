@@ -8,7 +8,7 @@ computed entry is :math:`\\hat c_{ij} = \\sum_k a_{ik} b_{kj} + \\delta_{ij}` wi
 :math:`u = 2^{-53}`, i.e. an error *relative to the row's scale*, not to the entry. An entry that
 is zero in exact arithmetic (a structural zero, a cancellation) comes out as a kernel-dependent
 ``±1e-18``; a table written from it differs in bytes between machines while the controller is
-the same. Two tools make the output canonical:
+the same. Three tools make the output canonical:
 
 * :func:`refine_dare` — the Riccati solution of :func:`scipy.linalg.solve_discrete_are` (a
   QZ method) is only accurate to about :math:`10^{-7}` of a row of the Kalman gain on the
@@ -46,7 +46,15 @@ the same. Two tools make the output canonical:
   The Kalman gain (noise :math:`2^{-52}` of its rows after :func:`refine_dare`) keeps
   :data:`GAIN_ROW_BITS` ``= 36`` bits, finer than its Q31 table (:math:`2^{-31}`).
   The law tables are made canonical where the tree is built, so the Python models evaluate
-  exactly the tables the C holds.
+  exactly the tables the C holds; a law row is rounded in the centred form the float32 C
+  evaluates, ``K (θ - c) + (K c + k)``, with the half-widths of the law's regions as the
+  :math:`r_j` (:func:`law_rounding_bound` bounds the change).
+
+  For the tables that come out of the mpQP solver this is a guarantee in probability, not a
+  proof: the solver's LAPACK calls stay kernel-dependent, and an entry that lands within
+  their noise of a grid midpoint still rounds differently. The ZOH, the delay operators and
+  the observer (whose Q31 tables are the finest, :math:`2^{-31}`) are deterministic or
+  refined to far below their grid.
 """
 
 from __future__ import annotations
@@ -54,8 +62,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
-__all__ = ["ROW_BITS", "GAIN_ROW_BITS", "canonical_rows", "canonical_zero", "canonical_center", "expm", "matmul",
-           "refine_dare", "law_rounding_bound"]
+__all__ = ["ROW_BITS", "GAIN_ROW_BITS", "canonical_rows", "canonical_zero", "canonical_center", "expm",
+           "matmul", "refine_dare", "law_rounding_bound"]
 
 #: Bits of a row's output scale kept in the law tables by :func:`canonical_rows` (module docstring).
 ROW_BITS = 28

@@ -161,6 +161,7 @@ def test_daqp_solves_the_same_qp(quick_run):
     assert doc["daqp_m4_instructions_max"] > doc["m4_law_instructions_max"]
 
 
+@pytest.mark.slow
 def test_counts_are_deterministic(quick_run, tools):
     doc, wd = quick_run
     elf = next((wd / "m4").glob("bench_*.elf"))
