@@ -129,6 +129,7 @@ def _samples(d, rng, n):
 @pytest.mark.slow
 @pytest.mark.parametrize("phase", ["rundown", "tightening", "shutoff", "release"])
 def test_three_way_per_phase(built, c_laws, phase):
+    from empc.canonical import law_rounding_bound
     cfg, res = built
     k = [d.spec.name for d in res.designs].index(phase)
     d, tree = res.designs[k], res.trees[k]
@@ -148,7 +149,9 @@ def test_three_way_per_phase(built, c_laws, phase):
         u_py, law, st_py = tree.evaluate_batch(pts)
         # 3. the compiled C law
         u_c, st_c = _c_eval(ffi, lib, f"{cfg.name}_{phase}_law_step_f32", pts, tree.n_u)
-        assert np.abs(u_py - u_qp).max() <= 1e-6 * scale, name
+        # (plus what the canonical rounding of the tables may change: empc.canonical)
+        assert np.abs(u_py - u_qp).max() <= 1e-6 * scale + law_rounding_bound(
+            tree.K, tree.k, tree.law_center, tree.theta_min, tree.theta_max), name
         u32, _, st32 = tree.evaluate_batch_f32(pts)
         np.testing.assert_array_equal(u_c, u32, err_msg=name)  # bit for bit the float32 model
         np.testing.assert_array_equal(st_c, st32, err_msg=name)
