@@ -261,12 +261,17 @@ def q31_float_bound(fixed) -> np.ndarray:
     with :math:`b_i` the Q31 law's own bound at Q31 parameters (:attr:`FixedLaw.bound`), the
     second term the parameter rounding (half a Q31 step, through the largest gain: the law is
     continuous and piecewise affine) and the third the float32 rounding of :math:`|U_i| < 2^{31}`
-    (half an ulp, :math:`2^{6}` Q31 steps; the power-of-two unscaling is exact).
+    (half an ulp, :math:`2^{6}` Q31 steps; the power-of-two unscaling is exact). The sum is
+    rounded *up* to 20 significant bits, so that the figure in ``build.json`` does not depend
+    on the last bits of a BLAS product (and stays an upper bound).
     """
     K = np.abs(np.asarray(fixed.tree.K, float))
     step = 2.0 ** (np.asarray(fixed.theta_exp, float) - 32)
     theta_term = (K @ step).max(axis=0) if K.size else np.zeros(len(fixed.u_exp))
-    return np.asarray(fixed.bound, float) + theta_term + 2.0 ** (np.asarray(fixed.u_exp, float) - 25)
+    b = np.asarray(fixed.bound, float) + theta_term + 2.0 ** (np.asarray(fixed.u_exp, float) - 25)
+    _, e = np.frexp(b)
+    q = np.ldexp(1.0, e - 20)
+    return np.ceil(b / q) * q
 
 
 def controller_parts(cfg: Config, designs, trees, fixed=None):
