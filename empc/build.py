@@ -31,9 +31,11 @@ from .discretise import DiscreteModel, discretise
 from .mpc import CondensedMPC, condense
 from .mpqp import solve
 from .mpqp.solution import MPQPSolution
+from .explicit.fixed import q31_float_bound
 
 __all__ = ["BuildError", "PhaseDesign", "design_phase", "design_phases", "python_controller",
-           "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts"]
+           "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts",
+           "q31_float_bound"]
 
 
 class BuildError(RuntimeError):
@@ -249,7 +251,12 @@ def controller_parts(cfg: Config, designs, trees, fixed=None):
 
 
 def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
-    """Run every stage and write the controller folder ``out_dir`` (``None``: do not write)."""
+    """Run every stage and write the controller folder ``out_dir`` (``None``: do not write).
+
+    ``out_dir`` is checked before the first stage (:func:`empc.outdir.check_output_dir`): it
+    must be new, empty, or a folder empc wrote, and writable; otherwise
+    :class:`empc.outdir.OutputDirError` (a ``ValueError``) is raised and nothing is solved.
+    """
     import json
 
     from .codegen.controller import render_description
@@ -257,6 +264,9 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
     from .description import describe_controller
 
     t0 = time.perf_counter()
+    if out_dir is not None:
+        from .outdir import check_output_dir
+        check_output_dir(out_dir)  # refuse a foreign or unwritable folder before the solve
     designs = design_phases(cfg, progress)
     trees = tuple(explicit_law(d, cfg.controller.max_table_bytes) for d in designs)
     q31 = cfg.controller.law_format == "q31"

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from . import runtime
+from .explicit.fixed import q31_float_bound
 
 __all__ = ["PhaseDescription", "SwitchDescription", "ControllerDescription", "describe_controller"]
 
@@ -98,7 +99,7 @@ class ControllerDescription:
                 "tree_depth": p.tree.stats.depth, "tree_nodes": p.tree.stats.n_nodes,
                 "hyperplanes": p.tree.stats.n_planes, "table_bytes": p.table_bytes,
                 "law_format": p.law_format,
-                **({"q31_error_bound": [float(b) for b in p.fixed.bound]} if p.fixed is not None else {}),
+                **({"q31_error_bound": [float(b) for b in q31_float_bound(p.fixed)]} if p.fixed is not None else {}),
                 "worst_case_macs": p.tree.stats.macs, "solver_warnings": list(p.solver_warnings),
             } for p in self.phases],
             "switches": [{"name": s.name, "from": s.source_name, "to": s.target_name,

@@ -161,6 +161,7 @@ def test_daqp_solves_the_same_qp(quick_run):
     assert doc["daqp_m4_instructions_max"] > doc["m4_law_instructions_max"]
 
 
+@pytest.mark.slow
 def test_counts_are_deterministic(quick_run, tools):
     doc, wd = quick_run
     elf = next((wd / "m4").glob("bench_*.elf"))
@@ -195,6 +196,7 @@ def test_bad_clock_in_api():
         bench.run_bench(load_config(), clock_mhz=float("nan"))
 
 
+@pytest.mark.slow
 def test_bench_runs_a_q31_controller(tools, tmp_path):
     """law_format = "q31": the laws are driven through the controller's float adapter (the
     path the step takes), and the target computes what the cffi build computes."""

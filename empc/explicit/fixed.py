@@ -58,7 +58,7 @@ from .geometry import box_map, to_t, vertices
 from ..runtime import Q31_MAX, STATUS_CLAMPED, STATUS_FALLBACK, STATUS_SATURATED, rnd, rshift_round
 from .tree import LawTree
 
-__all__ = ["FixedLaw", "quantise_tree", "rnd", "rshift_round", "STATUS_SATURATED", "Q31_MAX"]
+__all__ = ["FixedLaw", "quantise_tree", "q31_float_bound", "rnd", "rshift_round", "STATUS_SATURATED", "Q31_MAX"]
 
 
 def _exp_above(m: float, strict: bool = True) -> int:
@@ -296,3 +296,32 @@ def quantise_tree(tree: LawTree, theta_exp=None, u_exp=None, coef_bits: int = 31
                     plane_coef=Pc, plane_off=Pd, feas_coef=Fc.reshape(-1, p), feas_off=Fd,
                     law_coef=LC, law_bias=LB, law_rsh=LR, bound=bound, bound_law_lsb=lsb,
                     plane_delta=delta, coef_bits=coef_bits, tree=tree)
+
+
+def q31_float_bound(fixed) -> np.ndarray:
+    """Bound on the output error of a Q31 law as the controller calls it, through its float adapter.
+
+    The adapter (``templates/controller.c.j2``, ``empc_ctl_theta_q31``/``empc_ctl_u_f32``) rounds
+    each float32 parameter to its Q31 integer, :math:`X_j = \\mathrm{rnd}(\\theta_j 2^{31-E_j})`,
+    runs the Q31 law and returns :math:`u_i = \\mathrm{fl}_{32}(U_i)\\,2^{F_i-31}`. Against the
+    float64 law at the float32 parameter,
+
+    .. math::
+
+        |u_i - u_i^{\\mathrm{law}}(\\theta)| \\le b_i
+            + \\max_\\ell \\sum_j |K_{\\ell ij}|\\, 2^{E_j-32} + 2^{F_i-25},
+
+    with :math:`b_i` the Q31 law's own bound at Q31 parameters (:attr:`FixedLaw.bound`), the
+    second term the parameter rounding (half a Q31 step, through the largest gain: the law is
+    continuous and piecewise affine) and the third the float32 rounding of :math:`|U_i| < 2^{31}`
+    (half an ulp, :math:`2^{6}` Q31 steps; the power-of-two unscaling is exact). The sum is
+    rounded *up* to 20 significant bits, so that the figure in ``build.json`` does not depend
+    on the last bits of a BLAS product (and stays an upper bound).
+    """
+    K = np.abs(np.asarray(fixed.tree.K, float))
+    step = 2.0 ** (np.asarray(fixed.theta_exp, float) - 32)
+    theta_term = (K @ step).max(axis=0) if K.size else np.zeros(len(fixed.u_exp))
+    b = np.asarray(fixed.bound, float) + theta_term + 2.0 ** (np.asarray(fixed.u_exp, float) - 25)
+    _, e = np.frexp(b)
+    q = np.ldexp(1.0, e - 20)
+    return np.ceil(b / q) * q
