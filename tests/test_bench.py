@@ -59,10 +59,10 @@ def test_tiny_functions_count_as_by_hand(tools, tmp_path):
     (tmp_path / "tiny.c").write_text(TINY_C)
     (tmp_path / "tiny_main.c").write_text(TINY_MAIN)
     flags = [*bench.STRICT_FLAGS, *bench.TARGET_OPT]
-    h = bench._compile_arm(tools, [tmp_path / "startup.c", tmp_path / "tiny_main.c"], tmp_path, [tmp_path], flags, None)
-    t = bench._compile_arm(tools, [tmp_path / "tiny.c"], tmp_path, [tmp_path], flags, None)
+    h = bench.compile_arm(tools, [tmp_path / "startup.c", tmp_path / "tiny_main.c"], tmp_path, [tmp_path], flags, None)
+    t = bench.compile_arm(tools, [tmp_path / "tiny.c"], tmp_path, [tmp_path], flags, None)
     elf = tmp_path / "tiny.elf"
-    bench._link_arm(tools, [*h, *t], elf, tmp_path / "an386.ld", None)
+    bench.link_arm(tools, [*h, *t], elf, tmp_path / "an386.ld", None)
     runs = [bench.measure_target(tools, elf, {"harness": h, "tiny": t}) for _ in range(2)]
     seg = runs[0][0]
     # movs, adds, adds, ldr, ldr, bx lr

@@ -13,7 +13,6 @@ arm-none-eabi-gcc and qemu-system-arm (as ``empc bench``). Usage:
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -83,16 +82,14 @@ def measure(workdir: Path) -> dict:
     for fn, text in b.harness_sources().items():
         (workdir / fn).write_text(text)
     (workdir / "m4cost_main.c").write_text(MAIN_C)
-    flags = [*b.M4_FLAGS, *b.STRICT_FLAGS, *b.TARGET_OPT]
-    objs = {}
-    for src, grp in ((workdir / "m4cost_main.c", "h"), (workdir / "startup.c", "h"),
-                     (gen / "empc_observer.c", "o"), (gen / "nutrunner_obs.c", "o")):
-        obj = workdir / (src.stem + ".o")
-        subprocess.run([tools.arm_gcc, *flags, f"-I{gen}", f"-I{workdir}", "-c", str(src), "-o", str(obj)],
-                       check=True)
-        objs[obj] = grp
+    flags = [*b.STRICT_FLAGS, *b.TARGET_OPT]
+    inc = [gen, workdir]
+    objs = {o: "h" for o in b.compile_arm(tools, [workdir / "m4cost_main.c", workdir / "startup.c"], workdir,
+                                          inc, flags, None)}
+    objs.update({o: "o" for o in b.compile_arm(tools, [gen / "empc_observer.c", gen / "nutrunner_obs.c"], workdir,
+                                               inc, flags, None)})
     elf = workdir / "m4cost.elf"
-    b._link_arm(tools, list(objs), elf, workdir / "an386.ld", None)
+    b.link_arm(tools, list(objs), elf, workdir / "an386.ld", None)
     dis = b.Disassembly.of(elf, tools)
     pcs, _ = b.count_instructions(tools, elf)
     mark = [a for a, f in dis.func_start.items() if f == "bench_mark"][0]
@@ -100,7 +97,7 @@ def measure(workdir: Path) -> dict:
     idx = dis.index_of(pcs.astype(np.int64))
     _, hi = b.cycles_of(dis, idx, np.append(pcs[1:].astype(np.int64), -1))
     func = dis.func[idx]
-    harness = set().union(*(b._symbols_of(o, tools) for o, g in objs.items() if g == "h"))
+    harness = set().union(*(b.symbols_of(o, tools) for o, g in objs.items() if g == "h"))
     labels = [(k, c) for k in range(24) for c in (("step", "reset", "input") if k == 10 else ("step", "input"))]
     if len(labels) != marks.size - 1:
         raise RuntimeError(f"m4cost: {marks.size - 1} measured calls, expected {len(labels)}")
@@ -120,8 +117,8 @@ def measure(workdir: Path) -> dict:
                 i0, c0 = funcs.get(fn, (0, 0))
                 funcs[fn] = (i0 + int(m.sum()), c0 + int(h[m].sum()))
         out[name] = {"calls": calls, "functions": funcs}
-    size = subprocess.run([tools.arm_size, *[str(o) for o, g in objs.items() if g == "o"]],
-                          capture_output=True, text=True, check=True).stdout.splitlines()[1:]
+    size = b.run_tool([tools.arm_size, *[o for o, g in objs.items() if g == "o"]],
+                      "arm-none-eabi-size").stdout.splitlines()[1:]
     out["flash"] = {Path(ln.split()[-1]).stem: int(ln.split()[0]) for ln in size}
     return out
 

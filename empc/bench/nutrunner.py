@@ -1,0 +1,51 @@
+"""The nutrunner's bench scenarios: closed-loop runs recorded for ``empc bench``.
+
+The rest of :mod:`empc.bench` calls only :func:`record_scenarios` (and :func:`scenario_list`);
+this is the one module of the bench that knows the plant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .recording import Recorder, Recording
+from .tools import BenchError
+
+__all__ = ["scenario_list", "record_scenarios"]
+
+
+def scenario_list(cfg, quick: bool):
+    """``(name, description, params, operator, sensor, seed, t_final)`` of the recorded runs."""
+    t_final = 0.09 if quick else 0.2
+    seeds = (1,) if quick else (1, 2, 3, 4)
+    out = [("nominal", "slack then stiff operator, delayed readings without noise", cfg.params,
+            "slack_then_stiff", cfg.sensor.noiseless(), 0, t_final)]
+    out += [(f"noisy_seed{s}", f"slack then stiff operator, config sensor noise, seed {s}", cfg.params,
+             "slack_then_stiff", cfg.sensor, s, t_final) for s in seeds]
+    out.append(("soft_joint_kj11", "soft joint k_j = 11 Nm/rad, noisy readings",
+                cfg.params.with_values({"k_j": 11.0}, field="bench soft joint"),
+                "slack_then_stiff", cfg.sensor, 7, t_final))
+    out.append(("stiff_operator", "stiff operator from the start, noisy readings", cfg.params,
+                "stiff", cfg.sensor, 8, t_final))
+    return out
+
+
+def record_scenarios(cfg, res, ctl, quick: bool = False) -> list[Recording]:
+    """Run the compiled controller ``ctl`` in closed loop on each bench scenario."""
+    from ..sim import simulate
+
+    from ..models import nutrunner as nr
+
+    p_of_phase = [len(d.cmpc.theta_names) for d in res.designs]
+    rec = Recorder(ctl, p_of_phase)
+    out = []
+    for name, desc, params, operator, sensor, seed, t_final in scenario_list(cfg, quick):
+        tr = simulate(nr.build_plant(params, operator), rec, t_final, cfg.Ts, sensor, h=cfg.h, seed=seed)
+        y, u, ph, law, st, th = (np.array(c) for c in zip(*rec.rows))
+        if y.shape != tr.y_meas.shape or not np.allclose(y, tr.y_meas, rtol=1e-6, atol=1e-5):
+            raise BenchError(f"scenario {name}: recorded readings differ from Trajectory.y_meas")
+        out.append(Recording(name, desc, y.astype(np.float32), u.astype(np.float32), ph.astype(int),
+                             law.astype(int), st.astype(int), th.astype(np.float32)))
+    return out
+
+
