@@ -69,6 +69,60 @@ def figures(d: dict) -> str:
     ]
     for c in parts["max"]:
         lines.append(f"| {c} | {parts['worst_recorded_step'][c]} | {parts['max'][c]} | {parts['median'][c]:.0f} |")
+    if "m4_cycles_bound" in d:
+        lines += ["", "### Worst-case bound", "",
+                  "The step bound (`empc.bench.bound`): worst rest of any recorded sample + the largest law "
+                  "bound of any phase (every leaf at a feasible interior point, + the clamp of every "
+                  "coordinate, + the FALLBACK excess). Under each memory model (`empc.bench.memory`; "
+                  "assumptions in \"Memory model\" below):", "",
+                  "| memory | cycles (range) | `budget_fraction_bound` | rest cycles max | law cycles bound "
+                  "(per phase) | recorded step max |", "|---|---|---|---|---|---|",
+                  f"| zero-wait | {d['m4_cycles_bound_zero_wait_low']}–**{d['m4_cycles_bound_zero_wait']}** | "
+                  f"**{d['budget_fraction_bound_zero_wait']:.4f}** | – | "
+                  + ", ".join(f"{w['phase']} {w['cycles_est_bound']['bound']}" for w in d["worst_case_laws"])
+                  + f" | {d['m4_cycles_est_max']} (composed) |"]
+        for key, v in d["memory"].items():
+            lines.append(f"| {key} | {v['cycles_bound_low']}–**{v['cycles_bound']}** | "
+                         f"**{v['budget_fraction_bound']:.4f}** | {v['rest_cycles_max']} | "
+                         + ", ".join(f"{k} {x}" for k, x in v["law_cycles_bound"].items())
+                         + f" | {v['recorded_cycles_max']} |")
+        lines += ["", f"Instructions: bound **{d['m4_instructions_bound']}** (law {d['m4_law_instructions_bound']}, "
+                  f"rest {d['m4_rest_instructions_bound']}); multiply-adds in the bounding step "
+                  f"`macs_worst` = {d['macs_worst']}: {d['instructions_per_mac']:.2f} instructions and "
+                  f"**{d['cycles_per_mac']:.2f}** cycles (zero wait) per multiply-add (`cycles_per_mac`; "
+                  f"{d['cycles_per_mac_memory_model']:.2f} under {d['memory_model']}). Goals: "
+                  f"`budget_fraction_bound` ≤ 0.10 under {d['memory_model']}: "
+                  f"{met(d['goal_budget_fraction_bound_le_0_10'])}"
+                  + (f"; ≤ 0.06 with SRAM placement: {met(d['goal_budget_fraction_bound_sram_le_0_06'])}"
+                     if "goal_budget_fraction_bound_sram_le_0_06" in d else "")
+                  + f"; `cycles_per_mac` ≤ 6: {met(d['goal_cycles_per_mac_le_6'])}."]
+        sr = next((v for k, v in d["memory"].items() if k.endswith("_sram")), None)
+        if sr is not None:
+            lines += ["", f"SRAM placement: {len(sr['sram_functions'])} functions ({sr['sram_code_bytes']} B) and "
+                      f"{len(sr['sram_tables'])} tables ({sr['sram_table_bytes']} B) in `.ramcode` "
+                      f"({sr['sram_ramcode_bytes']} B of RAM, copied from flash at reset)."]
+        lines += ["", "| per phase | leaves | leaves driven (feasible point) | law instr. driven max | clamp extra "
+                  "| fallback extra | law instr. bound |", "|---|---|---|---|---|---|---|"]
+        for w in d["worst_case_laws"]:
+            b = w["instructions_bound"]
+            lines.append(f"| {w['phase']} | {w['n_leaves']} | {w['n_leaves_driven']} ({w['n_leaves_feasible_point']}) "
+                         f"| {b['driven_max']} | {b['clamp_extra']} | {b['fallback_extra']} | {b['bound']} |")
+        f1 = lambda v: "n/a" if v is None else f"{v:.1f}×"  # noqa: E731
+        lines += ["", "### DAQP side by side", "",
+                  "| | cold start | warm start |", "|---|---|---|",
+                  f"| DAQP instructions, max | {d['daqp_m4_instructions_max_cold']} | {d['daqp_m4_instructions_max_warm']} |",
+                  f"| DAQP instructions, median | {d['daqp_m4_instructions_median_cold']:.0f} | "
+                  f"{d['daqp_m4_instructions_median_warm']:.0f} |",
+                  f"| ÷ worst law driven ({d['m4_law_instructions_max']}) | **{f1(d['daqp_ratio_law_max_cold'])}** | "
+                  f"**{f1(d['daqp_ratio_law_max_warm'])}** |",
+                  f"| ÷ law bound ({d['m4_law_instructions_bound']}) | {f1(d['daqp_ratio_law_bound_cold'])} | "
+                  f"{f1(d['daqp_ratio_law_bound_warm'])} |",
+                  f"| full step: rest bound + DAQP | {d['daqp_step_instructions_cold']} | "
+                  f"{d['daqp_step_instructions_warm']} |",
+                  f"| ÷ explicit step bound ({d['m4_instructions_bound']}) | {f1(d['daqp_ratio_step_bound_cold'])} | "
+                  f"{f1(d['daqp_ratio_step_bound_warm'])} |", "",
+                  f"Goal `daqp_m4_instructions_max / m4_law_instructions_max` ≥ 20 cold and warm: "
+                  f"{met(d['goal_daqp_ratio_ge_20_cold_and_warm'])}."]
     lines += ["", f"Per scenario ({d['per_scenario'][0]['samples']} samples each):", "",
               "| scenario | host median ns | host max ns | M4 instr. max | M4 cycles max |",
               "|---|---|---|---|---|"]
@@ -89,7 +143,8 @@ def figures(d: dict) -> str:
 
 def json_keys(d: dict) -> str:
     skip = {"per_scenario", "worst_case_laws", "commands", "host_step_ns_samples", "m4_instructions_samples",
-            "m4_cycles_est_samples", "stack_frames", "size", "m4_instructions_by_part", "daqp_exitflag_counts"}
+            "m4_cycles_est_samples", "stack_frames", "size", "m4_instructions_by_part", "daqp_exitflag_counts",
+            "memory"}
     items = []
     for k, v in d.items():
         if k in skip:
@@ -100,7 +155,8 @@ def json_keys(d: dict) -> str:
             v = json.dumps(v, ensure_ascii=False)
         items.append(f"`{k}` {v}")
     return ("## JSON keys of this run\n\n" + ", ".join(items)
-            + "; plus `per_scenario`, `worst_case_laws`, `m4_instructions_by_part`, `stack_frames`, `size`, "
+            + "; plus `memory` (per memory-model variant: bounds, stall counts, SRAM placement), "
+            "`per_scenario`, `worst_case_laws`, `m4_instructions_by_part`, `stack_frames`, `size`, "
             "`daqp_exitflag_counts`, the per-sample arrays `host_step_ns_samples`, `m4_instructions_samples`, "
             "`m4_cycles_est_samples` (the report's histograms) and `commands` (every compiler, qemu and pip "
             "command line).\n")

@@ -19,7 +19,9 @@ from empc import bench
 REQUIRED = ("host_step_ns_median", "host_step_ns_max", "m4_instructions_max", "m4_cycles_est_max",
             "budget_fraction", "flash_bytes", "ram_bytes", "stack_bytes", "daqp_m4_instructions_max",
             "daqp_host_ns_median", "daqp_host_ns_max", "daqp_m4_cycles_est_max", "daqp_instructions_ratio",
-            "clock_mhz", "per_scenario", "commands")
+            "clock_mhz", "per_scenario", "commands", "m4_cycles_bound", "budget_fraction_bound", "macs_worst",
+            "cycles_per_mac", "m4_law_instructions_max", "daqp_m4_instructions_max_cold",
+            "daqp_m4_instructions_max_warm", "daqp_ratio_law_max_cold", "daqp_ratio_law_max_warm")
 
 
 TINY_C = r"""
@@ -51,6 +53,73 @@ int main(void)
     return 0;
 }
 """
+
+
+def _tiny_elf(tools, tmp_path):
+    for name, text in bench.harness_sources().items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "tiny.c").write_text(TINY_C)
+    (tmp_path / "tiny_main.c").write_text(TINY_MAIN)
+    flags = [*bench.STRICT_FLAGS, *bench.TARGET_OPT]
+    h = bench.compile_arm(tools, [tmp_path / "startup.c", tmp_path / "tiny_main.c"], tmp_path, [tmp_path], flags, None)
+    t = bench.compile_arm(tools, [tmp_path / "tiny.c"], tmp_path, [tmp_path], flags, None)
+    elf = tmp_path / "tiny.elf"
+    bench.link_arm(tools, [*h, *t], elf, tmp_path / "an386.ld", None)
+    return elf, h, t
+
+
+def test_unicorn_trace_is_qemus_trace(tools, tmp_path):
+    """The memory model's emulator executes exactly the instructions qemu logs (start-up,
+    semihosting and exit included), and records the data reads from flash."""
+    from empc.bench import memtrace
+
+    elf, h, t = _tiny_elf(tools, tmp_path)
+    dis = bench.Disassembly.of(elf, tools)
+    tr = memtrace.trace_elf(elf, dis.addr)
+    pcs, _ = bench.count_instructions(tools, elf)
+    assert np.array_equal(tr.pcs, pcs) and "END" in tr.console
+    # tiny_straight's two loads read the stack (RAM): not flash reads; the trace's flash
+    # reads are all below FLASH_END and charged to executed instructions
+    assert tr.data_addr.size > 0 and np.all(tr.data_addr < memtrace.FLASH_END)
+    assert np.all((tr.data_at >= 0) & (tr.data_at < tr.pcs.size))
+
+
+def test_flash_model_prices_lines_by_hand():
+    from empc.bench.memory import FlashModel, flash_stalls, memory_model
+
+    m = FlashModel("t", 168.0, 5, 16, 2, 1, True, 0x1000)
+    # sequential code over two lines, then back to the first: miss (5), the prefetched line
+    # (ready 5 + 6 = 11 cycles after the start, entered at t = 4 + 5 = 9: 11 - 9 - 1 = 1), hit
+    pcs = np.array([0x0, 0x4, 0x8, 0xC, 0x10, 0x14, 0x0])
+    st, c = flash_stalls(m, pcs, np.ones(7, int), np.zeros(0, int), np.zeros(0, int))
+    assert st.tolist() == [5, 0, 0, 0, 1, 0, 0]
+    assert (c["i_misses"], c["i_prefetch"], c["i_hits"]) == (1, 1, 1)
+    # data side, code in SRAM: a one-line D-cache; the read above flash_end costs nothing
+    pcs = np.full(4, 0x2000)
+    st, c = flash_stalls(m, pcs, np.ones(4, int), np.array([0x100, 0x104, 0x200, 0x100, 0x3000]),
+                         np.array([0, 1, 2, 3, 3]))
+    assert st.tolist() == [5, 0, 5, 5] and (c["d_hits"], c["d_misses"]) == (1, 3)
+    # the wait states follow the clock (RM0090: 5 at 150-168 MHz, 4 at 120-150); above 168 refused
+    assert memory_model("stm32f4-flash", 168.0).wait_states == 5
+    assert memory_model("stm32f4-flash", 150.0).wait_states == 4
+    assert memory_model("zero-wait", 400.0) is None
+    with pytest.raises(ValueError, match="168"):
+        memory_model("stm32f4-flash", 180.0)
+    with pytest.raises(ValueError, match="--memory"):
+        memory_model("sdram", 168.0)
+
+
+def test_law_bound_adds_the_clamp_per_coordinate():
+    from empc.bench.bound import law_bound, step_bound
+
+    # 2 deepest-leaf points (leaves 7, 9), 3 leaf points (7 and 9 feasible, 11 not), clamp
+    # pairs of p = 2 (in/out low, in/out high per coordinate), 1 region centre
+    cost = np.array([90, 101, 100, 95, 80, 10, 25, 10, 20, 10, 12, 10, 30, 99])
+    b = law_bound(cost, (2, 3, 8, 1), np.array([7, 9, 11]), np.array([True, True, False]), np.array([7, 9]))
+    # clamp: coordinate 0 max(15, 10), coordinate 1 max(2, 20); fallback: 101 - 95 at leaf 9
+    assert b == {"driven_max": 101, "clamp_extra": 35, "fallback_extra": 6, "bound": 142}
+    assert step_bound(np.array([50, 70]), np.array([120, 160]), [142, 10]) == 212
+    assert step_bound(np.array([50, 70]), np.array([120, 260]), [142]) == 260
 
 
 def test_tiny_functions_count_as_by_hand(tools, tmp_path):
@@ -89,6 +158,27 @@ def test_register_lists_price_per_register():
     assert bench.classify("push", "{r4, r5, r6, lr}")[1:3] == (4, 4)
     assert bench.classify("vpush", "{d8-d9}")[1] == 4
     assert bench.classify("pop", "{r4, pc}")[3] is True
+
+
+def test_leaf_points_reach_their_leaves_feasibly():
+    from empc.build import design_phases, explicit_law
+    from empc.config import load_config
+
+    cfg = load_config()
+    designs = design_phases(cfg)
+    tree = max((explicit_law(d, cfg.controller.max_table_bytes) for d in designs), key=lambda t: t.stats.depth)
+    th, node, depth, feas = bench.leaf_points(tree, limit=40)
+    t64 = th.astype(float)
+    # deepest first, each point walks to its own leaf; feasible ones pass the runtime's check
+    assert depth[0] == tree.stats.depth and np.all(np.diff(depth) <= 0)
+    assert np.array_equal(bench.leaf_of(tree, t64), node) and len(set(node.tolist())) == node.size
+    assert feas.sum() >= 30 and np.all(tree.feasible(t64[feas]))
+    assert np.all(tree.depth_of(t64) == depth)
+    cp = bench.clamp_pairs(tree)
+    assert cp.shape == (4 * tree.p, tree.p)
+    # the out point of each pair clamps to its in point (float32 bounds, as the C compares)
+    lo32, hi32 = tree.theta_min.astype(np.float32), tree.theta_max.astype(np.float32)
+    assert np.array_equal(np.clip(cp[1::2], lo32, hi32), cp[0::2])
 
 
 def test_deepest_thetas_reach_the_tree_depth():
@@ -135,6 +225,41 @@ def test_bench_json_keys_and_consistency(quick_run):
                                                   doc["daqp_m4_instructions_max_worst_case_thetas"])
 
 
+def test_bound_composes_leaves_clamp_and_memory_models(quick_run):
+    doc, _ = quick_run
+    budget = 168e6 * doc["Ts_s"]
+    # the bound covers every measured step and is the worst rest plus the largest law bound
+    assert doc["m4_instructions_bound"] >= doc["m4_instructions_max"]
+    assert doc["m4_instructions_bound"] == max(doc["m4_instructions_recorded_max"],
+                                               doc["m4_rest_instructions_bound"] + doc["m4_law_instructions_bound"])
+    for w in doc["worst_case_laws"]:
+        b = w["instructions_bound"]
+        assert b["bound"] == b["driven_max"] + b["clamp_extra"] + b["fallback_extra"] >= w["instructions_max"]
+        assert b["clamp_extra"] > 0 and w["n_leaves_driven"] >= min(w["n_leaves"], 16)
+        assert w["law_index_matches_python"], w
+    # the bad-reading scenario is recorded, and a bad reading costs more than none
+    assert "bad_readings" in {s["name"] for s in doc["per_scenario"]}
+    # memory models: Unicorn runs what qemu ran; flash stalls only add; SRAM placement in between
+    fl, sr = doc["memory"]["stm32f4_flash"], doc["memory"]["stm32f4_flash_sram"]
+    assert fl["instructions_match_qemu"] and fl["instructions_bound"] == doc["m4_instructions_bound"]
+    assert fl["cycles_bound"] > sr["cycles_bound"] >= doc["m4_cycles_bound_zero_wait"] > doc["m4_instructions_bound"]
+    assert fl["counts"]["i_misses"] > 0 and fl["counts"]["d_misses"] > 0
+    assert sr["sram_code_bytes"] > 0 and sr["sram_table_bytes"] > 0
+    assert sr["sram_ramcode_bytes"] >= sr["sram_code_bytes"] + sr["sram_table_bytes"]
+    assert doc["memory_model"] == "stm32f4-flash" and doc["m4_cycles_bound"] == fl["cycles_bound"]
+    assert math.isclose(doc["budget_fraction_bound"], doc["m4_cycles_bound"] / budget)
+    assert math.isclose(doc["budget_fraction_bound_sram"], sr["cycles_bound"] / budget)
+    # multiply-adds of the bounding step: the law's planes alone are depth x p
+    tight = next(w for w in doc["worst_case_laws"] if w["phase"] == "tightening")
+    assert doc["macs_worst"] > tight["tree_depth"] * 9
+    assert math.isclose(doc["cycles_per_mac"], doc["m4_cycles_bound_zero_wait"] / doc["macs_worst"])
+    # DAQP cold and warm, each against the worst law driven
+    assert math.isclose(doc["daqp_ratio_law_max_cold"],
+                        doc["daqp_m4_instructions_max_cold"] / doc["m4_law_instructions_max"])
+    assert doc["daqp_m4_instructions_max"] == max(doc["daqp_m4_instructions_max_cold"],
+                                                  doc["daqp_m4_instructions_max_warm"])
+
+
 def test_target_computes_what_the_cffi_build_computes(quick_run):
     doc, _ = quick_run
     # the qemu run of the cross-compiled controller gives bit-identical outputs to the cffi
@@ -175,11 +300,15 @@ def test_cli_writes_json_and_rejects_bad_input(quick_run, tmp_path, monkeypatch)
     doc, _ = quick_run
     parser = argparse.ArgumentParser(prog="empc")
     bench.add_parser(parser.add_subparsers(dest="command"))
-    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: doc)
+    seen = {}
+    monkeypatch.setattr(bench, "run_bench", lambda *a, **k: seen.update(k) or doc)
     out = tmp_path / "b.json"
-    args = parser.parse_args(["bench", "--json", str(out), "--quick"])
+    args = parser.parse_args(["bench", "--json", str(out), "--quick", "--memory", "zero-wait"])
     assert args.func(args) == 0
     assert json.loads(out.read_text())["m4_instructions_max"] == doc["m4_instructions_max"]
+    assert seen["memory"] == "zero-wait"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["bench", "--memory", "sdram"])
     bad = parser.parse_args(["bench", "--clock-mhz", "-5"])
     with pytest.raises(ValueError, match="--clock-mhz"):
         bad.func(bad)
@@ -202,8 +331,9 @@ def test_bench_runs_a_q31_controller(tools, tmp_path):
 
     text = default_config_path().read_text().replace("[controller]\n", '[controller]\nlaw_format = "q31"\n', 1)
     cfg = parse_config(text, source="nutrunner_q31")
-    doc = bench.run_bench(cfg, 168.0, quick=True, workdir=tmp_path, progress=lambda s: None)
+    doc = bench.run_bench(cfg, 168.0, quick=True, workdir=tmp_path, progress=lambda s: None, memory="zero-wait")
     assert doc["m4_u_matches_cffi"] and doc["host_u_matches_cffi"] and doc["m4_outputs_match_host"]
+    assert "memory" in doc and not doc["memory"] and doc["m4_cycles_bound"] == doc["m4_cycles_bound_zero_wait"]
     fns = {w["phase"]: w["function"] for w in doc["worst_case_laws"]}
     assert fns["tightening"].startswith("bench_phase_law_")
     for w in doc["worst_case_laws"]:

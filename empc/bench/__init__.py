@@ -10,11 +10,18 @@ Figures, all from one run:
   linker script, semihosting) and run under ``qemu-system-arm -singlestep -d exec,nochain``:
   qemu logs one line per executed instruction, streamed into :func:`count_instructions`
   (never to disk), which splits the stream at the harness's ``bench_mark()`` calls and keeps
-  the instructions outside the harness. Driven by the recorded readings and, directly, by the
-  parameters that reach each tree's deepest leaves (:func:`deepest_thetas`).
+  the instructions outside the harness. Driven by the recorded readings (bad readings
+  included) and, directly, by every tree leaf at a feasible interior point
+  (:func:`leaf_points`), the clamp pairs (:func:`clamp_pairs`), the deepest-leaf cell centres
+  (:func:`deepest_thetas`) and the region centres.
+* **Worst-case bound** — worst rest of any recorded sample + the largest law bound
+  (:mod:`.bound`), for instructions, cycles and each memory model.
 * **Cycle estimate** — every executed instruction is classified from the ELF's disassembly
   and priced with ARM's published Cortex-M4 timings (:data:`CYCLE_MODEL`), giving a
-  ``[low, high]`` range per call.
+  ``[low, high]`` range per call; with ``--memory stm32f4-flash`` also the stalls of an
+  STM32F407's flash and ART accelerator (:mod:`.memory`), driven by a Unicorn trace of
+  instruction and data addresses (:mod:`.memtrace`, checked against qemu's counts), and the
+  same with the hot code and tables placed in SRAM (:mod:`.placement`, :mod:`.memrun`).
 * **Memory** — ``arm-none-eabi-size`` of the controller objects, the caller-owned state,
   and the stack: worst call chain from ``-fstack-usage`` and the disassembly's call graph
   (:func:`static_stack`), cross-checked by the painted-stack high-water mark on the target.
@@ -27,7 +34,8 @@ Figures, all from one run:
 Modules, one concern each: :mod:`.tools` (programs, flags, :class:`BenchError`), :mod:`.harness`
 (harness sources, generated tables, compile/link/run), :mod:`.cycles` (disassembly, cycle model),
 :mod:`.qemu` (trace and per-call counts), :mod:`.sizes` (sizes, static stack), :mod:`.points`
-(leaves and region centres), :mod:`.scenarios` / :mod:`.recording` (closed-loop recordings; a
+(leaves, clamp pairs and region centres), :mod:`.bound` (the worst-case composition),
+:mod:`.memory` / :mod:`.memtrace` / :mod:`.placement` / :mod:`.memrun` (memory models), :mod:`.scenarios` / :mod:`.recording` (closed-loop recordings; a
 plant model provides them), :mod:`.daqp` (DAQP sources and tables), :mod:`.run`
 (:func:`run_bench`, the JSON document), :mod:`.report` (the summary table), :mod:`.cli`.
 
@@ -41,7 +49,7 @@ from .cycles import CYCLE_MODEL, KIND_CODES, Disassembly, classify, cycles_of
 from .daqp import DAQP_VERSION, fetch_daqp, write_daqp_tables
 from .harness import (HARNESS_PREFIX, c_floats, compile_arm, harness_sources, host_build, host_run, link_arm,
                       write_ctl_tables)
-from .points import MAX_REGION_CENTRES, deepest_thetas, leaf_paths, region_centres
+from .points import MAX_REGION_CENTRES, clamp_pairs, deepest_thetas, leaf_of, leaf_paths, leaf_points, region_centres
 from .qemu import (Segments, count_instructions, measure_target, parse_console, qemu_command, split_init_calls,
                    split_segments)
 from .recording import Recording
@@ -53,7 +61,7 @@ from .tools import M4_FLAGS, QEMU_MACHINE, STRICT_FLAGS, TARGET_OPT, BenchError,
 
 __all__ = ["BenchError", "Tools", "find_tools", "run_tool", "CYCLE_MODEL", "KIND_CODES", "M4_FLAGS", "STRICT_FLAGS",
            "TARGET_OPT", "QEMU_MACHINE", "Recording", "record_scenarios", "leaf_paths", "deepest_thetas",
-           "region_centres", "MAX_REGION_CENTRES", "measure_target", "classify", "cycles_of", "count_instructions",
+           "region_centres", "leaf_of", "leaf_points", "clamp_pairs", "MAX_REGION_CENTRES", "measure_target", "classify", "cycles_of", "count_instructions",
            "qemu_command", "parse_console", "Segments", "split_segments", "split_init_calls", "Disassembly",
            "static_stack", "symbols_of", "object_sizes", "all_symbols", "linked_of", "linked_size", "address_taken",
            "HARNESS_PREFIX", "harness_sources", "c_floats", "write_ctl_tables", "compile_arm", "link_arm",

@@ -10,6 +10,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from .memory import MEMORY_MODELS
 from .report import format_table
 from .tools import BenchError
 
@@ -29,6 +30,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from .. import bench  # looked up at call time (tests replace bench.run_bench)
 
         doc = bench.run_bench(cfg, args.clock_mhz, args.quick, Path(tmp), daqp_phase=args.daqp_phase,
+                              memory=args.memory,
                         progress=lambda s: print(s, file=sys.stderr, flush=True))
     print(format_table(doc))
     if json_path is not None:
@@ -42,7 +44,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Add ``empc bench [CONFIG] --json PATH [--clock-mhz 168] [--quick]`` to ``subparsers``."""
+    """Add ``empc bench [CONFIG] --json PATH [--clock-mhz 168] [--quick] [--memory MODEL]`` to ``subparsers``."""
     p = subparsers.add_parser("bench", help="per-sample cost: host time, Cortex-M4F instructions and cycles "
                                             "(qemu), flash/RAM/stack, and DAQP online for comparison")
     p.add_argument("config", nargs="?", default=None, help="config TOML (default: the nutrunner example)")
@@ -51,6 +53,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="shorter runs and fewer worst-case points")
     p.add_argument("--daqp-phase", metavar="NAME", default=None,
                    help="phase whose QP DAQP solves online (default: the law with the most regions)")
+    p.add_argument("--memory", choices=tuple(MEMORY_MODELS), default="stm32f4-flash",
+                   help="memory model of the *_bound figures: zero-wait, or an STM32F407's flash at the "
+                        "clock's wait states behind its ART accelerator, also with the hot code and tables "
+                        "in SRAM (default stm32f4-flash; needs the Python package unicorn)")
     p.set_defaults(func=_cmd_bench)
     return p
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from .tools import BenchError, Tools, run_tool
 
-__all__ = ["CYCLE_MODEL", "KIND_CODES", "classify", "Disassembly", "cycles_of"]
+__all__ = ["CYCLE_MODEL", "KIND_CODES", "classify", "is_multiply", "Disassembly", "cycles_of", "instruction_cycles"]
 
 
 #: ARM Cortex-M4 Technical Reference Manual (r0p1, table 3-1 "Cortex-M4 instruction set
@@ -148,6 +148,17 @@ def classify(mnem: str, ops: str) -> tuple[str, int, int, bool]:
     return "other", 0, 0, False
 
 
+_MULTIPLY = {"vmul", "vnmul"} | _VMAC | _MUL
+
+
+def is_multiply(mnem: str) -> bool:
+    """True for an instruction that performs one multiply(-add) of the maths (float or integer)."""
+    m = mnem.lower()
+    if m.startswith("v"):
+        return (_base(m.split(".")[0], _MULTIPLY) or m.split(".")[0]) in _MULTIPLY
+    return _base(m, _MUL) is not None
+
+
 @dataclass
 class Disassembly:
     """Every instruction of an ELF: address, size, function, kind and cycle extras."""
@@ -164,11 +175,12 @@ class Disassembly:
     calls: dict          # function -> set of direct callees
     indirect: set        # functions that make an indirect call
     prologue_bytes: dict  # function -> bytes its push / vpush / sub sp make (first 8 instructions)
+    mac: np.ndarray = None  # True for a multiply (one multiply-add of the maths: VMUL/VMLA/VFMA..., MUL/MLA/SMULL...)
 
     @classmethod
     def of(cls, elf: Path, tools: Tools, log=None) -> "Disassembly":
         text = run_tool([tools.arm_objdump, "-d", str(elf)], "arm-none-eabi-objdump", log).stdout
-        addr, size, func, kind, elo, ehi, wpc = [], [], [], [], [], [], []
+        addr, size, func, kind, elo, ehi, wpc, mac = [], [], [], [], [], [], [], []
         funcs, fidx, start, calls, indirect = [], {}, {}, {}, set()
         cur = -1
         prologue, n_in = {}, 0
@@ -197,6 +209,7 @@ class Disassembly:
             elo.append(lo)
             ehi.append(hi)
             wpc.append(pc)
+            mac.append(is_multiply(mnem))
             name = funcs[cur]
             n_in += 1
             if n_in <= 8:
@@ -218,7 +231,8 @@ class Disassembly:
         order = np.argsort(np.array(addr, dtype=np.int64), kind="stable")
         arr = lambda v, dt: np.asarray(v, dtype=dt)[order]  # noqa: E731
         return cls(arr(addr, np.int64), arr(size, np.int64), arr(func, np.int64), arr(kind, np.int64),
-                   arr(elo, np.int64), arr(ehi, np.int64), arr(wpc, bool), funcs, start, calls, indirect, prologue)
+                   arr(elo, np.int64), arr(ehi, np.int64), arr(wpc, bool), funcs, start, calls, indirect, prologue,
+                   arr(mac, bool))
 
     def index_of(self, pcs: np.ndarray) -> np.ndarray:
         i = np.searchsorted(self.addr, pcs)
@@ -259,3 +273,17 @@ def cycles_of(dis: Disassembly, idx: np.ndarray, next_pc: np.ndarray) -> tuple[n
     return lo, hi
 
 
+
+
+def instruction_cycles(dis: Disassembly, pcs: np.ndarray, chunk: int = 1 << 21) -> np.ndarray:
+    """High-end zero-wait cycles of every executed instruction of the trace ``pcs`` (int32)."""
+    pcs = np.asarray(pcs, np.int64)
+    out = np.zeros(pcs.size, np.int32)
+    for a in range(0, pcs.size, chunk):
+        b = min(a + chunk, pcs.size)
+        a0 = max(a - 1, 0)
+        win = pcs[a0:min(b + 1, pcs.size)]
+        idx = dis.index_of(win)
+        _, hi = cycles_of(dis, idx, np.append(win[1:], -1))
+        out[a:b] = hi[a - a0:a - a0 + b - a]
+    return out

@@ -27,14 +27,19 @@ def harness_sources() -> dict[str, str]:
     return out
 
 
-def c_floats(a) -> str:
+def c_floats(a, allow_nonfinite: bool = False) -> str:
+    """C initialiser of the float32 values of ``a`` (exact hex literals); NaN and ±Inf become
+    ``NAN`` / ``INFINITY`` (``<math.h>``) only with ``allow_nonfinite`` (bad readings)."""
     vals = [float(v) for v in np.asarray(a, np.float32).ravel()]
     if not vals:
         return "0.0f"
     parts = []
     for v in vals:
         if not math.isfinite(v):
-            raise BenchError(f"non-finite value {v!r} in a benchmark table")
+            if not allow_nonfinite:
+                raise BenchError(f"non-finite value {v!r} in a benchmark table")
+            parts.append("NAN" if v != v else ("INFINITY" if v > 0 else "(-INFINITY)"))
+            continue
         parts.append(f"{float.hex(v)}f" if v != 0 else "0.0f")
     return ",\n    ".join(", ".join(parts[i:i + 6]) for i in range(0, len(parts), 6))
 
@@ -63,10 +68,10 @@ def write_ctl_tables(dst: Path, name: str, ny: int, nu: int, recs, law_sets) -> 
     y = np.vstack([r.y for r in recs])
     n_sets = len(law_sets)
     body = ["/* written by empc bench: recorded readings and worst-case parameters */",
-            '#include "bench_config.h"',
+            "#include <math.h>", '#include "bench_config.h"',
             f"const uint32_t bench_n_runs = {len(recs)}u;",
             f"const uint32_t bench_run_len[{len(recs)}] = {{ {', '.join(f'{r.y.shape[0]}u' for r in recs)} }};",
-            f"const float bench_y[{y.size}] = {{\n    {c_floats(y)}\n}};",
+            f"const float bench_y[{y.size}] = {{\n    {c_floats(y, allow_nonfinite=True)}\n}};",
             f"const uint32_t bench_n_law_sets = {n_sets}u;"]
     for i, (_, th, _, _) in enumerate(law_sets):
         body.append(f"static const float bench_theta_{i}[{max(th.size, 1)}] = {{\n    {c_floats(th)}\n}};")

@@ -37,15 +37,37 @@ def record_scenarios(cfg, res, ctl, quick: bool = False) -> list[Recording]:
     from ..models import nutrunner as nr
 
     p_of_phase = [len(d.cmpc.theta_names) for d in res.designs]
-    rec = Recorder(ctl, p_of_phase)
     out = []
-    for name, desc, params, operator, sensor, seed, t_final in scenario_list(cfg, quick):
+
+    def run(name, desc, params, operator, sensor, seed, t_final, corrupt=None):
+        rec = Recorder(ctl, p_of_phase, corrupt)
         tr = simulate(nr.build_plant(params, operator), rec, t_final, cfg.Ts, sensor, h=cfg.h, seed=seed)
         y, u, ph, law, st, th = (np.array(c) for c in zip(*rec.rows))
-        if y.shape != tr.y_meas.shape or not np.allclose(y, tr.y_meas, rtol=1e-6, atol=1e-5):
+        clean = np.ones(y.shape[0], bool)
+        clean[[k for k in rec.corrupt if k < y.shape[0]]] = False
+        if y.shape != tr.y_meas.shape or not np.allclose(y[clean], tr.y_meas[clean], rtol=1e-6, atol=1e-5):
             raise BenchError(f"scenario {name}: recorded readings differ from Trajectory.y_meas")
         out.append(Recording(name, desc, y.astype(np.float32), u.astype(np.float32), ph.astype(int),
                              law.astype(int), st.astype(int), th.astype(np.float32)))
+
+    for sc in scenario_list(cfg, quick):
+        run(*sc)
+    # bad readings: at every sample where the nominal run switched phase, and every 20th sample,
+    # one channel (rotating) reads NaN, +Inf, -Inf or a huge finite value (rotating); the
+    # nominal run is deterministic (no noise), so the switches are where they were
+    nom = out[0]
+    name, desc, params, operator, sensor, seed, t_final = scenario_list(cfg, quick)[0]
+    switches = [int(k) for k in np.flatnonzero(np.diff(nom.phase) != 0) + 1]
+    ks = sorted(set(switches) | set(range(5, nom.y.shape[0], 20)))
+    bad = (np.nan, np.inf, -np.inf, 1e30)
+    ny = nom.y.shape[1]
+    corrupt = {}
+    for i, k in enumerate(ks):
+        y = nom.y[k].astype(float).copy()
+        y[(k + i) % ny] = bad[i % len(bad)]
+        corrupt[k] = y
+    run("bad_readings", f"nominal, one reading NaN/±Inf/1e30 at the {len(switches)} phase switches and every "
+        "20th sample", params, operator, sensor, seed, t_final, corrupt)
     return out
 
 

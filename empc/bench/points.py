@@ -6,7 +6,7 @@ import numpy as np
 
 from .tools import BenchError
 
-__all__ = ["MAX_REGION_CENTRES", "leaf_paths", "deepest_thetas", "region_centres"]
+__all__ = ["MAX_REGION_CENTRES", "leaf_paths", "leaf_of", "leaf_points", "clamp_pairs", "deepest_thetas", "region_centres"]
 
 #: at most this many critical-region centres are driven per phase (evenly spread over the
 #: solver's region order) so a large partition does not make the qemu run long
@@ -103,3 +103,133 @@ def region_centres(design, limit: int | None = None) -> np.ndarray:
     return np.array(out, np.float32).reshape(-1, len(design.cmpc.theta_names))
 
 
+
+
+def leaf_of(tree, theta: np.ndarray) -> np.ndarray:
+    """Tree node (leaf) the walk ends at for each row of (clamped, finite) ``theta``."""
+    th = np.atleast_2d(np.asarray(theta, float))
+    node = np.zeros(th.shape[0], np.int64)
+    while True:
+        jump = tree.node_jump[node]
+        inner = jump > 0
+        if not inner.any():
+            return node
+        ni = node[inner]
+        P = tree.planes[tree.node_index[ni]]
+        left = np.einsum("ij,ij->i", P[:, :-1], th[inner]) <= P[:, -1]
+        node[inner] = ni + jump[inner] + np.where(left, 0, 1)
+
+
+def _cheb(A_rows, b_rows, lo, span):
+    """Chebyshev centre of ``{θ in box : A θ <= b}`` in scaled coordinates; ``(θ, radius)``."""
+    from scipy.optimize import linprog
+
+    p = lo.size
+    A = np.asarray(A_rows, float).reshape(-1, p)
+    b = np.asarray(b_rows, float).reshape(-1)
+    As = A * span
+    bs = b - A @ lo
+    nrm = np.linalg.norm(As, axis=1)
+    rows = [np.hstack([As, nrm[:, None]])] if A.shape[0] else []
+    eye = np.eye(p)
+    rows += [np.hstack([eye, np.ones((p, 1))]), np.hstack([-eye, np.ones((p, 1))])]
+    rhs = np.concatenate([bs, np.ones(p), np.zeros(p)]) if A.shape[0] else np.concatenate([np.ones(p), np.zeros(p)])
+    res = linprog(np.append(np.zeros(p), -1.0), A_ub=np.vstack(rows), b_ub=rhs,
+                  bounds=[(None, None)] * p + [(0, 1)], method="highs")
+    if res.status != 0:
+        return None, -1.0
+    return lo + span * res.x[:p], float(res.x[-1])
+
+
+def leaf_points(tree, min_radius: float = 1e-6, limit: int | None = None,
+                good_radius: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    r"""One parameter per leaf of ``tree`` that drives the longest path through that leaf.
+
+    For leaf :math:`\ell` with cell :math:`C_\ell` (the box cut by the half-spaces along its
+    path) and law :math:`l`, the point is the Chebyshev centre of :math:`R_i\cap C_\ell` over
+    the regions :math:`R_i=\{E_i\theta\le e_i\}` of ``tree.pwa`` that carry law :math:`l`,
+    the one with the largest ball (scaled coordinates :math:`(\theta-\theta_{min})/span`). Such
+    a point is feasible, so the runtime checks every feasibility row (the longest check);
+    it is kept only if its float32 rounding walks to :math:`\ell` and passes the tree's
+    feasibility check. A leaf whose cell meets no region with a ball of ``min_radius``
+    (an entirely infeasible cell) is driven at the Chebyshev centre of its cell instead
+    (the FALLBACK path). A region's stored interior point (``pwa.center``) that falls in the
+    leaf is taken without an LP; the LPs stop at the first ball of radius ``good_radius``.
+    Leaves are taken deepest first; with ``limit``, only that many. Returns
+    ``(theta (L, p) float32, node (L,), depth (L,), feasible (L,))``.
+    """
+    lo, hi = np.asarray(tree.theta_min, float), np.asarray(tree.theta_max, float)
+    span = np.maximum(hi - lo, 1e-12)
+    pwa = tree.pwa
+    by_law: dict[int, list[int]] = {}
+    for i, law in enumerate(np.asarray(pwa.region_law).tolist()):
+        by_law.setdefault(int(law), []).append(i)
+    centres = np.asarray(pwa.center, float).reshape(-1, lo.size)
+    c32 = centres.astype(np.float32).astype(float)
+    c_leaf = leaf_of(tree, c32) if centres.size else np.zeros(0, int)
+    c_ok = (tree.feasible(c32) & np.all((c32 >= lo) & (c32 <= hi), axis=1)) if centres.size else np.zeros(0, bool)
+    c_ok &= np.asarray(pwa.region_law) == tree.node_index[c_leaf]
+    from_centre = {int(n): i for i, n in enumerate(c_leaf.tolist()) if c_ok[i]}
+    out_th, out_node, out_depth, out_feas = [], [], [], []
+    for node, path in sorted(leaf_paths(tree), key=lambda lp: -len(lp[1])):
+        if limit is not None and len(out_th) >= limit:
+            break
+        law = int(tree.node_index[node])
+        if node in from_centre:
+            out_th.append(c32[from_centre[node]].astype(np.float32))
+            out_node.append(node)
+            out_depth.append(len(path))
+            out_feas.append(True)
+            continue
+        A = [(1.0 if left else -1.0) * tree.planes[h, :-1] for h, left in path]
+        b = [(1.0 if left else -1.0) * tree.planes[h, -1] for h, left in path]
+        best, best_r = None, min_radius
+        for i in by_law.get(law, []):
+            th, r = _cheb([*A, *np.asarray(pwa.E[i])], [*b, *np.asarray(pwa.e[i])], lo, span)
+            if th is not None and r > best_r:
+                cand = th.astype(np.float32)
+                if leaf_of(tree, cand.astype(float))[0] == node and tree.feasible(cand.astype(float))[0]:
+                    best, best_r = cand, r
+                    if r >= good_radius:
+                        break
+        feasible = best is not None
+        if not feasible:
+            th, r = _cheb(A, b, lo, span) if path else ((lo + hi) / 2, 1.0)
+            if th is None or r <= 0:
+                continue
+            best = np.asarray(th).astype(np.float32)
+            if leaf_of(tree, best.astype(float))[0] != node:
+                continue
+        out_th.append(best)
+        out_node.append(node)
+        out_depth.append(len(path))
+        out_feas.append(feasible)
+    if not out_th:
+        raise BenchError("leaf points: no leaf of the tree could be reached")
+    return (np.array(out_th, np.float32).reshape(-1, lo.size), np.array(out_node, int),
+            np.array(out_depth, int), np.array(out_feas, bool))
+
+
+def clamp_pairs(tree, delta: float = 0.05) -> np.ndarray:
+    r"""Parameters that measure the clamp's cost per coordinate: ``(4 p, p)`` float32.
+
+    Rows come in pairs per coordinate :math:`j` and side: :math:`\theta^{in}` on the box face
+    (coordinate :math:`j` at the float32 bound the C compares with, the others at the box
+    centre) and :math:`\theta^{out}`, the same with coordinate :math:`j` ``delta`` spans past
+    the face. The runtime clamps :math:`\theta^{out}` to :math:`\theta^{in}` exactly and then
+    takes the same path, so the difference of their counts is the clamp's cost for one
+    coordinate on that side; order: for each j, (low in, low out, high in, high out).
+    """
+    lo = np.asarray(tree.theta_min, float)
+    hi = np.asarray(tree.theta_max, float)
+    lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
+    mid = ((lo + hi) / 2).astype(np.float32)
+    rows = []
+    for j in range(lo.size):
+        for bound, sgn in ((lo32[j], -1.0), (hi32[j], 1.0)):
+            a = mid.copy()
+            a[j] = bound
+            b = mid.copy()
+            b[j] = np.float32(float(bound) + sgn * delta * (hi[j] - lo[j]))
+            rows += [a, b]
+    return np.array(rows, np.float32)

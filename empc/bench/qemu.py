@@ -15,7 +15,7 @@ from .sizes import symbols_of
 from .tools import QEMU_MACHINE, BenchError, Tools
 
 __all__ = ["qemu_command", "count_instructions", "parse_console", "Segments", "split_segments",
-           "split_init_calls", "measure_target"]
+           "split_init_calls", "categories_of", "measure_target"]
 
 
 _TRACE = re.compile(rb"Trace \d+: 0x[0-9a-f]+ \[[0-9a-f]+/([0-9a-f]{8})/")
@@ -95,17 +95,20 @@ class Segments:
     instructions: np.ndarray
     cycles_lo: np.ndarray
     cycles_hi: np.ndarray
-    by_category: dict    # category -> (instructions, cycles_lo, cycles_hi) arrays
+    by_category: dict    # category -> (instructions, cycles_lo, cycles_hi, multiplies) arrays
+    macs: np.ndarray = None  # multiplies (Disassembly.mac) per call, outside the harness
 
 
 def split_segments(dis: Disassembly, pcs: np.ndarray, mark_addr: int, category_of_func: np.ndarray,
-                   categories: tuple[str, ...], chunk: int = 1 << 21) -> Segments:
+                   categories: tuple[str, ...], chunk: int = 1 << 21, extra: np.ndarray | None = None) -> Segments:
     """Cut the trace at every entry of ``bench_mark`` and sum what lies between, outside the harness.
 
     ``category_of_func[f]`` is the index into ``categories`` of function ``f``; category 0 is
     the harness (not counted). Instructions after the last mark are dropped. Works through
     the trace in chunks (each with one instruction of context either side, for the branch
-    and load-pipelining rules) so memory stays proportional to ``chunk``.
+    and load-pipelining rules) so memory stays proportional to ``chunk``. ``extra`` (one
+    entry per instruction of ``pcs``) is added to both ends of the cycle range: the stalls
+    of a memory model (:func:`empc.bench.memory.flash_stalls`).
     """
     marks = np.flatnonzero(pcs == mark_addr)
     if marks.size < 2:
@@ -114,6 +117,7 @@ def split_segments(dis: Disassembly, pcs: np.ndarray, mark_addr: int, category_o
     ins = np.zeros((n_cat, n_seg + 2), np.int64)
     clo = np.zeros((n_cat, n_seg + 2), np.int64)
     chi = np.zeros((n_cat, n_seg + 2), np.int64)
+    nmac = np.zeros((n_cat, n_seg + 2), np.int64)
     for a in range(0, N, chunk):
         b = min(a + chunk, N)
         a0, b1 = max(a - 1, 0), min(b + 1, N)
@@ -123,6 +127,9 @@ def split_segments(dis: Disassembly, pcs: np.ndarray, mark_addr: int, category_o
         lo, hi = cycles_of(dis, idx, nxt)
         inner = slice(a - a0, a - a0 + (b - a))
         lo, hi, idx = lo[inner], hi[inner], idx[inner]
+        if extra is not None:
+            lo = lo + extra[a:b]
+            hi = hi + extra[a:b]
         cat = category_of_func[dis.func[idx]]
         # segment of each instruction: 0 before the first mark, k + 1 between mark k and k + 1,
         # n_seg + 1 after the last mark
@@ -133,9 +140,12 @@ def split_segments(dis: Disassembly, pcs: np.ndarray, mark_addr: int, category_o
         ins += np.bincount(key, minlength=size).reshape(n_cat, n_seg + 2)
         clo += np.bincount(key, weights=lo, minlength=size).astype(np.int64).reshape(n_cat, n_seg + 2)
         chi += np.bincount(key, weights=hi, minlength=size).astype(np.int64).reshape(n_cat, n_seg + 2)
+        if dis.mac is not None:
+            nmac += np.bincount(key, weights=dis.mac[idx], minlength=size).astype(np.int64).reshape(n_cat, n_seg + 2)
     sl = slice(1, n_seg + 1)
-    by = {categories[c]: (ins[c, sl], clo[c, sl], chi[c, sl]) for c in range(1, n_cat)}
-    return Segments(ins[1:, sl].sum(axis=0), clo[1:, sl].sum(axis=0), chi[1:, sl].sum(axis=0), by)
+    by = {categories[c]: (ins[c, sl], clo[c, sl], chi[c, sl], nmac[c, sl]) for c in range(1, n_cat)}
+    return Segments(ins[1:, sl].sum(axis=0), clo[1:, sl].sum(axis=0), chi[1:, sl].sum(axis=0), by,
+                    nmac[1:, sl].sum(axis=0))
 
 
 def split_init_calls(seg: Segments, run_lengths: list[int]) -> tuple[Segments, Segments]:
@@ -151,8 +161,25 @@ def split_init_calls(seg: Segments, run_lengths: list[int]) -> tuple[Segments, S
 
     def pick(mask):
         return Segments(seg.instructions[mask], seg.cycles_lo[mask], seg.cycles_hi[mask],
-                        {c: tuple(a[mask] for a in v) for c, v in seg.by_category.items()})
+                        {c: tuple(a[mask] for a in v) for c, v in seg.by_category.items()},
+                        None if seg.macs is None else seg.macs[mask])
     return pick(keep), pick(~keep)
+
+
+def categories_of(dis: Disassembly, groups: dict, tools: Tools) -> tuple[np.ndarray, tuple, int]:
+    """``(category of each function of dis, category names, address of bench_mark)``.
+
+    ``groups`` maps a category name to the object files whose functions belong to it; the
+    first group is the harness (never counted), functions in no group are ``"library"``.
+    """
+    syms = [set().union(set(), *(symbols_of(o, tools) for o in objs)) for objs in groups.values()]
+    cats = (*groups, "library")
+    cat_of_func = np.array([next((i for i, sy in enumerate(syms) if f in sy), len(syms)) for f in dis.funcs],
+                           np.int64)
+    marks = [a for a, f in dis.func_start.items() if f == "bench_mark"]
+    if len(marks) != 1:
+        raise BenchError(f"expected one bench_mark function, found {len(marks)}")
+    return cat_of_func, cats, marks[0]
 
 
 def measure_target(tools: Tools, elf: Path, groups: dict, log=None):
@@ -163,14 +190,6 @@ def measure_target(tools: Tools, elf: Path, groups: dict, log=None):
     Returns ``(Segments, console, Disassembly, instructions logged)``.
     """
     dis = Disassembly.of(elf, tools, log)
-    syms = [set().union(set(), *(symbols_of(o, tools) for o in objs)) for objs in groups.values()]
-    cats = (*groups, "library")
-    cat_of_func = np.array([next((i for i, sy in enumerate(syms) if f in sy), len(syms)) for f in dis.funcs],
-                           np.int64)
-    marks = [a for a, f in dis.func_start.items() if f == "bench_mark"]
-    if len(marks) != 1:
-        raise BenchError(f"{elf.name}: expected one bench_mark function, found {len(marks)}")
+    cat_of_func, cats, mark = categories_of(dis, groups, tools)
     pcs, console = count_instructions(tools, elf, log=log)
-    return split_segments(dis, pcs, marks[0], cat_of_func, cats), console, dis, int(pcs.size)
-
-
+    return split_segments(dis, pcs, mark, cat_of_func, cats), console, dis, int(pcs.size)

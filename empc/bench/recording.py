@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,10 +36,16 @@ class Recording:
 
 
 class Recorder:
-    """Wraps a :class:`empc.cosim.CController` and keeps what each step saw and did."""
+    """Wraps a :class:`empc.cosim.CController` and keeps what each step saw and did.
 
-    def __init__(self, ctl, p_of_phase):
+    ``corrupt`` maps a sample index ``k`` to the reading vector the controller gets instead
+    of the sensor's (bad readings: NaN, ±Inf, out of range); the recording keeps what the
+    controller got.
+    """
+
+    def __init__(self, ctl, p_of_phase, corrupt: dict | None = None):
         self.ctl, self.p_of_phase = ctl, p_of_phase
+        self.corrupt = dict(corrupt or {})
         self.rows = []
 
     def reset(self):
@@ -47,6 +53,8 @@ class Recorder:
         self.rows = []
 
     def step(self, sample):
+        if sample.k in self.corrupt:
+            sample = replace(sample, y=np.asarray(self.corrupt[sample.k], float))
         u = self.ctl.step(sample)
         ph = self.ctl.phase
         th = np.full(max(self.p_of_phase), np.nan, dtype=np.float32)

@@ -10,9 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .bound import compose
+from .memory import memory_model
+from .memrun import memory_runs
 from .daqp import DAQP_VERSION, fetch_daqp, write_daqp_tables
 from .harness import compile_arm, harness_sources, host_build, host_run, link_arm, write_ctl_tables
-from .points import MAX_REGION_CENTRES, deepest_thetas, region_centres
+from .points import MAX_REGION_CENTRES, clamp_pairs, deepest_thetas, leaf_of, leaf_points, region_centres
 from .qemu import measure_target, parse_console, split_init_calls
 from .scenarios import record_scenarios, scenarios_supported
 from .sizes import address_taken, all_symbols, linked_of, linked_size, object_sizes, static_stack
@@ -27,7 +30,8 @@ def _stats(a) -> dict:
 
 
 def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path | None = None,
-              daqp_cache: Path | None = None, daqp_phase: str | None = None, progress=print) -> dict:
+              daqp_cache: Path | None = None, daqp_phase: str | None = None, progress=print,
+              memory: str = "stm32f4-flash") -> dict:
     """Run every measurement and return the JSON document (see the module docstring).
 
     Parameters
@@ -45,9 +49,14 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     daqp_phase : str, optional
         The phase whose condensed QP DAQP solves online (default: the phase whose explicit
         law has the most regions).
+    memory : str
+        Memory model of the ``*_bound`` figures (:data:`empc.bench.memory.MEMORY_MODELS`):
+        ``"zero-wait"`` or ``"stm32f4-flash"`` (then also the SRAM placement variant; needs
+        the Python package ``unicorn`` for the data-address trace).
     """
     if not (isinstance(clock_mhz, (int, float)) and math.isfinite(clock_mhz) and clock_mhz > 0):
         raise ValueError(f"--clock-mhz: must be a positive number, got {clock_mhz!r}")
+    model = memory_model(memory, clock_mhz)
     from ..build import build, controller_parts
     from ..codegen.controller import controller_cdef
     from ..cosim import build_c_controller
@@ -71,17 +80,23 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     progress("recording closed-loop scenarios ...")
     recs = record_scenarios(cfg, res, ctl, quick)
 
-    # worst-case parameters per phase with a tree
-    law_sets, law_meta = [], []
+    # worst-case parameters per phase with a tree: the deepest-leaf cell centres (and the
+    # worst recorded θ), every leaf at a feasible interior point of its region, the clamp
+    # pairs, and every critical region's centre (where DAQP is driven too)
+    law_sets, law_meta, law_shapes, daqp_extra = [], [], [], []
     for ph_i, (d, tree) in enumerate(zip(res.designs, res.trees)):
         p = len(d.cmpc.theta_names)
         rec_th = np.vstack([r.theta[r.phase == ph_i, :p] for r in recs])
+        rec_th = rec_th[np.all(np.isfinite(rec_th), axis=1)]
         th, depth = deepest_thetas(tree, 4 if quick else 16, rec_th)
         n_deep = th.shape[0]
-        if tree.stats.n_regions > 1:
-            # and every critical region's centre (where DAQP is driven too)
-            cen = region_centres(d, 20 if quick else MAX_REGION_CENTRES)
-            th = np.vstack([th, cen])
+        lth, lnode, ldepth, lfeas = leaf_points(tree, limit=16 if quick else None)
+        cp = clamp_pairs(tree)
+        parts = [th, lth, cp]
+        cen = region_centres(d, 20 if quick else MAX_REGION_CENTRES) if tree.stats.n_regions > 1 else th[:0]
+        parts.append(cen)
+        daqp_extra.append(np.vstack([th, cen]))
+        th = np.vstack(parts)
         # float32 laws are driven directly; Q31 laws through the controller's float adapter
         # (the path the step takes), wrapped in bench_data.c
         q31_law = res.fixed is not None and res.fixed[ph_i] is not None
@@ -89,7 +104,13 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         law_sets.append((fn, th, tree.n_u, ph_i))
         law_meta.append({"phase": d.spec.name, "tree_depth": int(tree.stats.depth),
                          "depths_driven": [int(x) for x in depth],
-                         "n_region_centres": int(th.shape[0] - n_deep)})
+                         "n_leaves": int(np.sum(tree.node_jump == 0)), "n_leaves_driven": int(lth.shape[0]),
+                         "n_leaves_feasible_point": int(lfeas.sum()),
+                         "leaf_depth_max_feasible": int(ldepth[lfeas].max()) if lfeas.any() else None,
+                         "n_region_centres": int(cen.shape[0])})
+        law_shapes.append({"slices": (n_deep, lth.shape[0], cp.shape[0], cen.shape[0]),
+                           "leaf_node": lnode, "leaf_feasible": lfeas, "deep_node": leaf_of(
+                               tree, np.clip(th[:n_deep].astype(float), tree.theta_min, tree.theta_max))})
 
     # ---------------- host timing of the controller
     hdir = root / "host"
@@ -129,10 +150,14 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     progress("counting Cortex-M4 instructions under qemu ...")
     t0 = time.perf_counter()
     obs_objs = [o for o in ctl_objs if o.stem.endswith("_obs") or o.stem in ("empc_observer", "empc_fixed")]
-    seg, console, dis, n_logged = measure_target(
-        tools, elf, {"harness": h_objs, "law": law_objs, "observer": obs_objs,
-                     "supervisor": [o for o in ctl_objs if o not in law_objs and o not in obs_objs]}, cmds)
+    groups = {"harness": h_objs, "law": law_objs, "observer": obs_objs,
+              "supervisor": [o for o in ctl_objs if o not in law_objs and o not in obs_objs]}
+    seg, console, dis, n_logged = measure_target(tools, elf, groups, cmds)
     qemu_s = time.perf_counter() - t0
+    mem_runs = {}
+    if model is not None:
+        mem_runs = memory_runs(tools, model, elf, dis, groups, seg, ctl_sources, ctl_dir, tdir, h_objs,
+                               progress, cmds)
     stack_words, out_words = parse_console(console)
     n_samples = sum(r.y.shape[0] for r in recs)
     n_law = sum(th.shape[0] for _, th, _, _ in law_sets)
@@ -141,6 +166,8 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         raise BenchError(f"qemu trace: {seg.instructions.size} measured calls, expected {n_calls}")
     # the harness measures the controller's init before each run as a call of its own
     seg, seg_init = split_init_calls(seg, [r.y.shape[0] for r in recs])
+    for v in mem_runs.values():
+        v["seg"] = split_init_calls(v["seg"], [r.y.shape[0] for r in recs])[0]
     step_words = out_words[: n_samples * (nu + 2)].reshape(n_samples, nu + 2)
     m4_u_matches = bool(np.array_equal(step_words[:, :nu], u_cffi))
     m4_matches_host = bool(np.array_equal(step_words, host_words))
@@ -174,7 +201,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     steps = slice(0, n_samples)
     ins_step = seg.instructions[steps]
     lo_step, hi_step = seg.cycles_lo[steps], seg.cycles_hi[steps]
-    law_i, law_lo, law_hi = (a[steps] for a in seg.by_category["law"])
+    law_i, law_lo, law_hi, law_mac = (a[steps] for a in seg.by_category["law"])
     # where the instructions of a step go: law, observer (empc_observer, empc_fixed and the
     # generated observer glue), supervisor (empc_supervisor, empc_controller and the generated
     # controller glue), library (memcpy and friends)
@@ -190,6 +217,15 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     worst_i = int(max(ins_step.max(), rest_i.max() + max(law_i.max(), law_dir_i)))
     worst_hi = int(max(hi_step.max(), rest_hi.max() + max(law_hi.max(), law_dir_hi)))
     worst_lo = int(max(lo_step.max(), rest_lo.max() + max(law_lo.max(), law_dir_lo)))
+
+    # the structural bound (empc.bench.bound): worst rest + the largest law bound
+    zb = compose(seg, n_samples, law_sets, law_shapes)
+    for meta, bi, bh in zip(law_direct, zb["laws"]["instructions"], zb["laws"]["cycles_hi"]):
+        meta.update({"instructions_bound": bi, "cycles_est_bound": bh})
+    # multiplies (one per multiply-add of the maths) of the composed worst step: the rest of
+    # the worst-rest sample and the law call with the most multiplies
+    macs_worst = int(seg.macs[steps][zb["k_rest"]] - law_mac[zb["k_rest"]]
+                     + max(int(seg.macs[n_samples:].max()) if seg.macs.size > n_samples else 0, int(law_mac.max())))
 
     # memory
     su = sorted(obj_ctl.glob("*.su"))
@@ -213,6 +249,11 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     # entered (a switch into the phase: nothing to warm-start from), which is a cold start
     cold = np.concatenate([np.diff(np.concatenate([[0], (r.phase == qp_phase).astype(int)]))[r.phase == qp_phase] > 0
                            for r in recs]).astype(np.uint8)
+    # a θ the controller could not form (bad readings) is no QP to solve; the next one is cold
+    fin = np.all(np.isfinite(theta_qp), axis=1)
+    after_gap = np.concatenate([[False], ~fin[:-1]])
+    cold = (cold.astype(bool) | after_gap)[fin].astype(np.uint8)
+    theta_qp = theta_qp[fin]
     if quick and theta_qp.shape[0] > 200:
         keep = np.linspace(0, theta_qp.shape[0] - 1, 200).astype(int)
         theta_qp, cold = theta_qp[keep], cold[keep]
@@ -222,7 +263,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     # deepest leaves of the phase's tree and the centre of every critical region — each of
     # those an isolated point, so a cold start (as at the switch into the phase)
     n_qp_recorded = theta_qp.shape[0]
-    extra = law_sets[qp_phase][1][:, :pq].astype(np.float32)
+    extra = daqp_extra[qp_phase][:, :pq].astype(np.float32)
     theta_qp = np.vstack([theta_qp, extra])
     cold = np.concatenate([cold, np.ones(extra.shape[0], np.uint8)])
     progress(f"DAQP on {n_qp_recorded} recorded θ and {theta_qp.shape[0] - n_qp_recorded} "
@@ -281,6 +322,68 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     # an online-MPC controller: the same observer and supervisor, DAQP instead of the law
     daqp_step_i = int(rest_i.max()) + daqp_worst_i
     host_lo = host_ns[:, 0]
+
+    # ---------------- bounds under each memory model
+    law_bound_i = max(b["bound"] for b in zb["laws"]["instructions"])
+    bound_doc = {
+        "m4_instructions_bound": int(zb["instructions"]), "m4_law_instructions_bound": int(law_bound_i),
+        "m4_rest_instructions_bound": int(zb["rest"]["instructions"]),
+        "m4_cycles_bound_zero_wait": int(zb["cycles_hi"]), "m4_cycles_bound_zero_wait_low": int(zb["cycles_lo"]),
+        "memory_model": memory, "macs_worst": macs_worst,
+    }
+    variants = {"zero-wait": zb}
+    mem_doc = {}
+    for vname, v in mem_runs.items():
+        vb = compose(v["seg"], n_samples, law_sets, law_shapes)
+        variants[vname] = vb
+        key = vname.replace("-", "_").replace("+", "_")
+        mem_doc[key] = {"cycles_bound": int(vb["cycles_hi"]), "cycles_bound_low": int(vb["cycles_lo"]),
+                        "instructions_bound": int(vb["instructions"]),
+                        "budget_fraction_bound": vb["cycles_hi"] / budget_cycles,
+                        "rest_cycles_max": int(vb["rest"]["cycles_hi"]),
+                        "law_cycles_bound": {d.spec.name: int(b["bound"])
+                                             for d, b in zip(res.designs, vb["laws"]["cycles_hi"])},
+                        "recorded_cycles_max": int(v["seg"].cycles_hi[:n_samples].max()),
+                        "counts": v["counts"],
+                        **{k: x for k, x in v.items() if k not in ("seg", "counts")}}
+    sel = variants[memory] if memory in variants else zb
+    bound_doc.update({
+        "m4_cycles_bound": int(sel["cycles_hi"]), "m4_cycles_bound_low": int(sel["cycles_lo"]),
+        "budget_fraction_bound": sel["cycles_hi"] / budget_cycles,
+        "budget_fraction_bound_zero_wait": zb["cycles_hi"] / budget_cycles,
+        # the core's work per multiply-add (zero wait states: independent of the memory)
+        "cycles_per_mac": zb["cycles_hi"] / max(macs_worst, 1),
+        "cycles_per_mac_memory_model": sel["cycles_hi"] / max(macs_worst, 1),
+        "instructions_per_mac": zb["instructions"] / max(macs_worst, 1),
+        "memory": mem_doc,
+        "goal_budget_fraction_bound_le_0_10": bool(sel["cycles_hi"] / budget_cycles <= 0.10),
+        "goal_cycles_per_mac_le_6": bool(zb["cycles_hi"] / max(macs_worst, 1) <= 6.0),
+    })
+    if memory + "+sram" in variants:
+        sv = variants[memory + "+sram"]
+        bound_doc.update({"m4_cycles_bound_sram": int(sv["cycles_hi"]),
+                          "budget_fraction_bound_sram": sv["cycles_hi"] / budget_cycles,
+                          "goal_budget_fraction_bound_sram_le_0_06": bool(sv["cycles_hi"] / budget_cycles <= 0.06)})
+    # DAQP cold and warm, against the law's bound; the full step against the same rest + DAQP
+    d_cold = cold.astype(bool)
+    daqp_cold_i = int(d_ins[d_cold].max()) if d_cold.any() else None
+    daqp_warm_i = int(d_ins[~d_cold].max()) if (~d_cold).any() else None
+    rest_bound_i = int(zb["rest"]["instructions"])
+    bound_doc.update({
+        "daqp_m4_instructions_max_cold": daqp_cold_i, "daqp_m4_instructions_max_warm": daqp_warm_i,
+        "daqp_m4_instructions_median_cold": float(np.median(d_ins[d_cold])) if d_cold.any() else None,
+        "daqp_m4_instructions_median_warm": float(np.median(d_ins[~d_cold])) if (~d_cold).any() else None,
+        "daqp_ratio_law_bound_cold": daqp_cold_i / law_bound_i if daqp_cold_i else None,
+        "daqp_ratio_law_bound_warm": daqp_warm_i / law_bound_i if daqp_warm_i else None,
+        "daqp_ratio_law_max_cold": daqp_cold_i / law_worst_i if daqp_cold_i else None,
+        "daqp_ratio_law_max_warm": daqp_warm_i / law_worst_i if daqp_warm_i else None,
+        "daqp_step_instructions_cold": rest_bound_i + daqp_cold_i if daqp_cold_i else None,
+        "daqp_step_instructions_warm": rest_bound_i + daqp_warm_i if daqp_warm_i else None,
+        "daqp_ratio_step_bound_cold": (rest_bound_i + daqp_cold_i) / zb["instructions"] if daqp_cold_i else None,
+        "daqp_ratio_step_bound_warm": (rest_bound_i + daqp_warm_i) / zb["instructions"] if daqp_warm_i else None,
+        "goal_daqp_ratio_ge_20_cold_and_warm": bool(daqp_cold_i and daqp_warm_i and daqp_cold_i / law_worst_i >= 20
+                                                    and daqp_warm_i / law_worst_i >= 20),
+    })
 
     per_scenario = []
     k = 0
@@ -357,6 +460,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         "daqp_instructions_ratio_law": daqp_worst_i / law_worst_i,
         "daqp_instructions_ratio": daqp_step_i / worst_i,
         "goal_daqp_ratio_ge_20": bool(daqp_worst_i / law_worst_i >= 20.0),
+        **bound_doc,
         "per_scenario": per_scenario,
         "qemu_instructions_logged": n_logged + n_dlogged, "qemu_seconds": qemu_s,
         "commands": cmds, "seconds": time.perf_counter() - t_start,

@@ -2,7 +2,7 @@
  * @file bench_harness_startup.c
  * @brief empc bench: bare-metal start-up for qemu mps2-an386 (Cortex-M4F).
  *
- * Vector table, reset handler (.data copy, .bss clear, FPU on, stack painted for the
+ * Vector table, reset handler (.ramcode and .data copy, .bss clear, FPU on, stack painted for the
  * high-water mark), semihosting (console output and exit), a counting _sbrk for DAQP's
  * malloc. Every function here is "harness": the instruction counter excludes it.
  */
@@ -12,6 +12,7 @@
 #include "harness.h"
 
 extern uint32_t _sidata, _sdata, _edata, _sbss, _ebss, _stack_top, _stack_limit;
+extern uint32_t _siramcode, _sramcode, _eramcode;
 extern uint8_t _heap_start, _heap_end;
 
 int main(void);
@@ -114,6 +115,10 @@ __attribute__((used)) void bench_reset_c(void)
     volatile uint32_t *cpacr = (volatile uint32_t *)0xE000ED88u;
     uint32_t *sp_now;
     for (dst = &_sdata; dst < &_edata;) {
+        *dst++ = *src++;
+    }
+    /* functions and tables placed in RAM (.ramcode: load address in flash) */
+    for (src = &_siramcode, dst = &_sramcode; dst < &_eramcode;) {
         *dst++ = *src++;
     }
     for (dst = &_sbss; dst < &_ebss;) {

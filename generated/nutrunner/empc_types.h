@@ -9,6 +9,15 @@
 
 #include <stdint.h>
 
+/** Placement of hot functions and tables (e.g. into SRAM through a linker section); empty
+ *  by default. Defined on the compiler's command line by a build that places them. */
+#ifndef EMPC_RAMFUNC
+#define EMPC_RAMFUNC
+#endif
+#ifndef EMPC_RAMDATA
+#define EMPC_RAMDATA
+#endif
+
 /** Q1.15 fraction: value = q15 / 2^15, range [-1, 1). */
 typedef int16_t q15_t;
 /** Q1.31 fraction: value = q31 / 2^31, range [-1, 1). empc scales each signal by its own
