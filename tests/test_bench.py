@@ -99,6 +99,10 @@ def test_flash_model_prices_lines_by_hand():
     st, c = flash_stalls(m, pcs, np.ones(4, int), np.array([0x100, 0x104, 0x200, 0x100, 0x3000]),
                          np.array([0, 1, 2, 3, 3]))
     assert st.tolist() == [5, 0, 5, 5] and (c["d_hits"], c["d_misses"]) == (1, 3)
+    # a flush (each measured call starts cold) empties both caches: the same line misses again
+    st, c = flash_stalls(m, np.array([0x0, 0x4, 0x0]), np.ones(3, int), np.array([0x100, 0x100]),
+                         np.array([0, 2]), flush_at=np.array([2]))
+    assert st.tolist() == [10, 0, 10] and c["i_misses"] == 2 and c["d_misses"] == 2
     # the wait states follow the clock (RM0090: 5 at 150-168 MHz, 4 at 120-150); above 168 refused
     assert memory_model("stm32f4-flash", 168.0).wait_states == 5
     assert memory_model("stm32f4-flash", 150.0).wait_states == 4

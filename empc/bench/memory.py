@@ -25,6 +25,9 @@ r"""Memory models: the extra cycles a real part's flash adds to the zero-wait-st
       both go this way);
     * time :math:`t` of an instruction is the sum of the zero-wait cycles (high end of
       :data:`~empc.bench.cycles.CYCLE_MODEL`) and of the stalls before it;
+    * every measured call starts with both caches and the prefetch buffer empty (the bench
+      calls a law many times in a row, which a controller never does; a step's code and
+      tables are several times the caches, so the previous step leaves little behind);
     * not modelled: contention between an instruction-side prefetch and a data-side miss
       on the one flash interface (each is priced as if alone, which is optimistic), the
       Cortex-M4's own 3-word fetch buffer (it can hide part of a stall; pessimistic), and
@@ -96,7 +99,7 @@ def _lru_touch(cache: OrderedDict, line: int, size: int) -> bool:
 
 
 def flash_stalls(model: FlashModel, pcs: np.ndarray, cycles: np.ndarray, data_addr: np.ndarray,
-                 data_at: np.ndarray) -> tuple[np.ndarray, dict]:
+                 data_at: np.ndarray, flush_at: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     """Stall cycles per executed instruction under ``model``.
 
     Parameters
@@ -108,6 +111,10 @@ def flash_stalls(model: FlashModel, pcs: np.ndarray, cycles: np.ndarray, data_ad
     data_addr, data_at : (M,) ints
         Address of every data read and the index (into ``pcs``) of the instruction it is
         charged to; reads at or above ``model.flash_end`` cost nothing.
+    flush_at : (K,) ints, optional
+        Instruction indices before which both caches and the prefetch buffer are emptied:
+        each measured call starts cold (the bench drives a law many times in a row, which a
+        controller never does; cold at every call is the bound's assumption).
 
     Returns
     -------
@@ -128,7 +135,14 @@ def flash_stalls(model: FlashModel, pcs: np.ndarray, cycles: np.ndarray, data_ad
     da = np.asarray(data_addr, np.int64)
     dat = np.asarray(data_at, np.int64)
     inflash = da < model.flash_end
-    for line, at in zip((da[inflash] >> shift).tolist(), dat[inflash].tolist()):
+    flush = np.zeros(0, np.int64) if flush_at is None else np.unique(np.asarray(flush_at, np.int64))
+    # epoch of each event: the number of flushes at or before it
+    d_epoch = np.searchsorted(flush, dat[inflash], side="right").tolist()
+    cur = 0
+    for line, at, ep in zip((da[inflash] >> shift).tolist(), dat[inflash].tolist(), d_epoch):
+        if ep != cur:
+            dc.clear()
+            cur = ep
         if _lru_touch(dc, line, model.dcache_lines):
             counts["d_hits"] += 1
         else:
@@ -138,14 +152,20 @@ def flash_stalls(model: FlashModel, pcs: np.ndarray, cycles: np.ndarray, data_ad
     line = pcs >> shift
     enter = np.ones(n, bool)
     enter[1:] = line[1:] != line[:-1]
+    enter[flush[flush < n]] = True
     enter &= pcs < model.flash_end
     ev = np.flatnonzero(enter)
     # start time of each instruction without the instruction-side stalls (added as we go)
     t0 = np.concatenate([[0], np.cumsum(np.asarray(cycles, np.int64) + stalls)[:-1]])
     ic: OrderedDict = OrderedDict()
     pf_line, pf_ready, extra = -1, 0, 0
-    for i, ln, t in zip(ev.tolist(), line[ev].tolist(), t0[ev].tolist()):
+    i_epoch = np.searchsorted(flush, ev, side="right").tolist()
+    cur = 0
+    for i, ln, t, ep in zip(ev.tolist(), line[ev].tolist(), t0[ev].tolist(), i_epoch):
         t += extra
+        if ep != cur:
+            ic.clear()
+            pf_line, cur = -1, ep
         if _lru_touch(ic, ln, model.icache_lines):
             counts["i_hits"] += 1
             s = 0

@@ -26,7 +26,9 @@ def priced_run(elf, dis: Disassembly, groups: dict, tools, model: FlashModel):
     cat_of_func, cats, mark = categories_of(dis, groups, tools)
     tr = trace_elf(elf, dis.addr)
     cyc = instruction_cycles(dis, tr.pcs)
-    stalls, counts = flash_stalls(model, tr.pcs, cyc, tr.data_addr, tr.data_at)
+    # every measured call starts with empty caches (at each bench_mark entry)
+    stalls, counts = flash_stalls(model, tr.pcs, cyc, tr.data_addr, tr.data_at,
+                                  flush_at=np.flatnonzero(tr.pcs == mark))
     seg = split_segments(dis, tr.pcs, mark, cat_of_func, cats, extra=stalls)
     counts["stall_cycles"] = int(stalls.sum())
     return seg, counts, tr, cat_of_func, mark
