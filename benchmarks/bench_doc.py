@@ -101,11 +101,14 @@ def figures(d: dict) -> str:
             lines += ["", f"SRAM placement: {len(sr['sram_functions'])} functions ({sr['sram_code_bytes']} B) and "
                       f"{len(sr['sram_tables'])} tables ({sr['sram_table_bytes']} B) in `.ramcode` "
                       f"({sr['sram_ramcode_bytes']} B of RAM, copied from flash at reset)."]
-        lines += ["", "| per phase | leaves | leaves driven (feasible point) | law instr. driven max | clamp extra "
-                  "| fallback extra | law instr. bound |", "|---|---|---|---|---|---|---|"]
+        lines += ["", "| per phase | leaves (depth) | leaves driven (at a feasible point) | deepest leaf not driven "
+                  "| law instr. driven max | clamp extra | fallback extra | law instr. bound |",
+                  "|---|---|---|---|---|---|---|---|"]
         for w in d["worst_case_laws"]:
             b = w["instructions_bound"]
-            lines.append(f"| {w['phase']} | {w['n_leaves']} | {w['n_leaves_driven']} ({w['n_leaves_feasible_point']}) "
+            nd = w.get("leaf_depth_max_not_driven")
+            lines.append(f"| {w['phase']} | {w['n_leaves']} ({w['tree_depth']}) | {w['n_leaves_driven']} "
+                         f"({w['n_leaves_feasible_point']}) | {'–' if nd is None else nd} "
                          f"| {b['driven_max']} | {b['clamp_extra']} | {b['fallback_extra']} | {b['bound']} |")
         f1 = lambda v: "n/a" if v is None else f"{v:.1f}×"  # noqa: E731
         lines += ["", "### DAQP side by side", "",

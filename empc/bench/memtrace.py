@@ -20,7 +20,7 @@ import numpy as np
 
 from .tools import BenchError
 
-__all__ = ["FLASH_END", "RAM_BASE", "RAM_SIZE", "Trace", "trace_elf", "unicorn_available"]
+__all__ = ["FLASH_END", "RAM_BASE", "RAM_SIZE", "Trace", "trace_elf"]
 
 #: the harness's memory map (``bench_harness_an386.ld``): code and read-only data below
 #: FLASH_END, RAM (data, bss, heap, stack) at RAM_BASE
@@ -30,14 +30,6 @@ RAM_BASE, RAM_SIZE = 0x20000000, 0x00400000
 SCS_BASE, SCS_SIZE = 0xE000E000, 0x1000
 SH_WRITE0, SH_EXIT = 0x04, 0x18
 EXCP_BKPT = 7
-
-
-def unicorn_available() -> bool:
-    try:
-        import unicorn  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 @dataclass(frozen=True)

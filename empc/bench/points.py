@@ -120,6 +120,24 @@ def leaf_of(tree, theta: np.ndarray) -> np.ndarray:
         node[inner] = ni + jump[inner] + np.where(left, 0, 1)
 
 
+def clear_of_planes(tree, theta: np.ndarray, path) -> bool:
+    r"""True when float32 arithmetic cannot move ``theta`` across a plane of ``path``.
+
+    The C evaluates :math:`a^\top\theta` in float32 from float32 coefficients: with unit
+    roundoff :math:`u = 2^{-24}` its error is at most :math:`(p+1)u\sum_j|a_j\theta_j| + u|b|`
+    to first order (recursive summation :math:`\gamma_p`, plus the rounding of :math:`a` and
+    :math:`b`); the point must be farther than twice that from every plane.
+    """
+    th = np.asarray(theta, float)
+    u = float(np.finfo(np.float32).eps) / 2
+    k = 2.0 * (th.size + 1) * u
+    for h, _ in path:
+        a, b = tree.planes[h, :-1], tree.planes[h, -1]
+        if abs(a @ th - b) <= k * np.abs(a * th).sum() + 2.0 * u * abs(b):
+            return False
+    return True
+
+
 def _cheb(A_rows, b_rows, lo, span):
     """Chebyshev centre of ``{θ in box : A θ <= b}`` in scaled coordinates; ``(θ, radius)``."""
     from scipy.optimize import linprog
@@ -150,8 +168,10 @@ def leaf_points(tree, min_radius: float = 1e-6, limit: int | None = None,
     the regions :math:`R_i=\{E_i\theta\le e_i\}` of ``tree.pwa`` that carry law :math:`l`,
     the one with the largest ball (scaled coordinates :math:`(\theta-\theta_{min})/span`). Such
     a point is feasible, so the runtime checks every feasibility row (the longest check);
-    it is kept only if its float32 rounding walks to :math:`\ell` and passes the tree's
-    feasibility check. A leaf whose cell meets no region with a ball of ``min_radius``
+    it is kept only if its float32 rounding walks to :math:`\ell`, passes the tree's
+    feasibility check and lies clear of every plane on the path by the float32 error bound of
+    the plane's terms (:func:`clear_of_planes`: the C's float32 walk goes the same
+    way). A leaf with no such point (a sliver thinner than float32 resolution) is not driven. A leaf whose cell meets no region with a ball of ``min_radius``
     (an entirely infeasible cell) is driven at the Chebyshev centre of its cell instead
     (the FALLBACK path). A region's stored interior point (``pwa.center``) that falls in the
     leaf is taken without an LP; the LPs stop at the first ball of radius ``good_radius``.
@@ -169,7 +189,9 @@ def leaf_points(tree, min_radius: float = 1e-6, limit: int | None = None,
     c_leaf = leaf_of(tree, c32) if centres.size else np.zeros(0, int)
     c_ok = (tree.feasible(c32) & np.all((c32 >= lo) & (c32 <= hi), axis=1)) if centres.size else np.zeros(0, bool)
     c_ok &= np.asarray(pwa.region_law) == tree.node_index[c_leaf]
-    from_centre = {int(n): i for i, n in enumerate(c_leaf.tolist()) if c_ok[i]}
+    paths = dict(leaf_paths(tree))
+    from_centre = {int(n): i for i, n in enumerate(c_leaf.tolist())
+                   if c_ok[i] and clear_of_planes(tree, c32[i], paths[int(n)])}
     out_th, out_node, out_depth, out_feas = [], [], [], []
     for node, path in sorted(leaf_paths(tree), key=lambda lp: -len(lp[1])):
         if limit is not None and len(out_th) >= limit:
@@ -188,7 +210,8 @@ def leaf_points(tree, min_radius: float = 1e-6, limit: int | None = None,
             th, r = _cheb([*A, *np.asarray(pwa.E[i])], [*b, *np.asarray(pwa.e[i])], lo, span)
             if th is not None and r > best_r:
                 cand = th.astype(np.float32)
-                if leaf_of(tree, cand.astype(float))[0] == node and tree.feasible(cand.astype(float))[0]:
+                if leaf_of(tree, cand.astype(float))[0] == node and tree.feasible(cand.astype(float))[0] \
+                        and clear_of_planes(tree, cand, path):
                     best, best_r = cand, r
                     if r >= good_radius:
                         break
@@ -198,7 +221,7 @@ def leaf_points(tree, min_radius: float = 1e-6, limit: int | None = None,
             if th is None or r <= 0:
                 continue
             best = np.asarray(th).astype(np.float32)
-            if leaf_of(tree, best.astype(float))[0] != node:
+            if leaf_of(tree, best.astype(float))[0] != node or not clear_of_planes(tree, best, path):
                 continue
         out_th.append(best)
         out_node.append(node)
@@ -214,22 +237,31 @@ def clamp_pairs(tree, delta: float = 0.05) -> np.ndarray:
     r"""Parameters that measure the clamp's cost per coordinate: ``(4 p, p)`` float32.
 
     Rows come in pairs per coordinate :math:`j` and side: :math:`\theta^{in}` on the box face
-    (coordinate :math:`j` at the float32 bound the C compares with, the others at the box
-    centre) and :math:`\theta^{out}`, the same with coordinate :math:`j` ``delta`` spans past
-    the face. The runtime clamps :math:`\theta^{out}` to :math:`\theta^{in}` exactly and then
-    takes the same path, so the difference of their counts is the clamp's cost for one
-    coordinate on that side; order: for each j, (low in, low out, high in, high out).
+    (coordinate :math:`j` at the float32 bound the C compares with, the others near the box
+    centre, moved off it in steps of 1 % of the span until the point is clear of float32
+    rounding on its path, :func:`clear_of_planes`) and :math:`\theta^{out}`, the same with
+    coordinate :math:`j` ``delta`` spans past the face. The runtime clamps
+    :math:`\theta^{out}` to :math:`\theta^{in}` exactly and then takes the same path, so the
+    difference of their counts is the clamp's cost for one coordinate on that side; order:
+    for each j, (low in, low out, high in, high out).
     """
     lo = np.asarray(tree.theta_min, float)
     hi = np.asarray(tree.theta_max, float)
     lo32, hi32 = lo.astype(np.float32), hi.astype(np.float32)
-    mid = ((lo + hi) / 2).astype(np.float32)
+    paths = dict(leaf_paths(tree))
     rows = []
     for j in range(lo.size):
         for bound, sgn in ((lo32[j], -1.0), (hi32[j], 1.0)):
-            a = mid.copy()
-            a[j] = bound
-            b = mid.copy()
+            for step in range(50):
+                a = ((lo + hi) / 2 + 0.01 * step * (hi - lo) * (1 if step % 2 else -1)).astype(np.float32)
+                a = np.clip(a, lo32, hi32)
+                a[j] = bound
+                node = int(leaf_of(tree, a.astype(float))[0])
+                if clear_of_planes(tree, a, paths[node]):
+                    break
+            else:
+                raise BenchError(f"clamp pairs: no point on face {j} clear of float32 rounding")
+            b = a.copy()
             b[j] = np.float32(float(bound) + sgn * delta * (hi[j] - lo[j]))
             rows += [a, b]
     return np.array(rows, np.float32)

@@ -15,7 +15,8 @@ from .memory import memory_model
 from .memrun import memory_runs
 from .daqp import DAQP_VERSION, fetch_daqp, write_daqp_tables
 from .harness import compile_arm, harness_sources, host_build, host_run, link_arm, write_ctl_tables
-from .points import MAX_REGION_CENTRES, clamp_pairs, deepest_thetas, leaf_of, leaf_points, region_centres
+from .points import (MAX_REGION_CENTRES, clamp_pairs, deepest_thetas, leaf_of, leaf_paths, leaf_points,
+                     region_centres)
 from .qemu import measure_target, parse_console, split_init_calls
 from .scenarios import record_scenarios, scenarios_supported
 from .sizes import address_taken, all_symbols, linked_of, linked_size, object_sizes, static_stack
@@ -27,6 +28,13 @@ __all__ = ["run_bench"]
 def _stats(a) -> dict:
     a = np.asarray(a, float)
     return {"median": float(np.median(a)), "max": float(np.max(a)), "min": float(np.min(a)), "n": int(a.size)}
+
+
+def _undriven_depth(tree, driven_nodes) -> int | None:
+    """Deepest leaf of ``tree`` not in ``driven_nodes`` (``None`` if every leaf is driven)."""
+    seen = set(int(n) for n in driven_nodes)
+    d = [len(path) for node, path in leaf_paths(tree) if node not in seen]
+    return max(d) if d else None
 
 
 def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path | None = None,
@@ -107,6 +115,8 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
                          "n_leaves": int(np.sum(tree.node_jump == 0)), "n_leaves_driven": int(lth.shape[0]),
                          "n_leaves_feasible_point": int(lfeas.sum()),
                          "leaf_depth_max_feasible": int(ldepth[lfeas].max()) if lfeas.any() else None,
+                         # leaves with no point clear of float32 rounding (slivers): their depth
+                         "leaf_depth_max_not_driven": _undriven_depth(tree, lnode),
                          "n_region_centres": int(cen.shape[0])})
         law_shapes.append({"slices": (n_deep, lth.shape[0], cp.shape[0], cen.shape[0]),
                            "leaf_node": lnode, "leaf_feasible": lfeas, "deep_node": leaf_of(
@@ -180,7 +190,9 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
         w = out_words[o: o + th.shape[0] * (n_out + 2)].reshape(th.shape[0], n_out + 2)
         o += th.shape[0] * (n_out + 2)
         tr = res.trees[ph_i]
-        U, law_py, _ = tr.evaluate_batch(th.astype(float))
+        U, _, _ = tr.evaluate_batch(th.astype(float))
+        # the law index at the point the C walks: clamped to the float32 box of its tables
+        law_py = tr.walk(np.clip(th.astype(float), tr.theta_min.astype(np.float32), tr.theta_max.astype(np.float32)))
         # size of the terms the float32 law sums, sum_j |K_j theta_j| + |k|: float32 rounding
         # of tables and sums is relative to it
         thc = np.clip(th.astype(float), tr.theta_min, tr.theta_max)
@@ -193,6 +205,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
                      "instructions_max": int(cnt.max()), "instructions_min": int(cnt.min()),
                      "cycles_est_max": int(chi.max()), "cycles_est_low_of_max": int(clo[np.argmax(chi)]),
                      "law_index_matches_python": bool(np.array_equal(w[:, n_out + 1].astype(int), law_py)),
+                     "law_index_mismatches": [int(i) for i in np.flatnonzero(w[:, n_out + 1].astype(int) != law_py)],
                      "u_max_abs_diff_vs_python": float(np.max(np.abs(w[:, :n_out].view(np.float32) - U))),
                      "u_max_rel_diff_vs_python": float(np.max(np.abs(w[:, :n_out].view(np.float32) - U)
                                                               / np.maximum(mag, 1e-30)))})
