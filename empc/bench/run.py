@@ -13,7 +13,7 @@ import numpy as np
 from .bound import compose
 from .memory import memory_model
 from .memrun import memory_runs
-from .daqp import DAQP_VERSION, fetch_daqp, write_daqp_tables
+from .daqp import DAQP_VERSION, fetch_daqp, measure_daqp
 from .harness import compile_arm, harness_sources, host_build, host_run, link_arm, write_ctl_tables
 from .points import (MAX_REGION_CENTRES, clamp_pairs, deepest_thetas, leaf_of, leaf_paths, leaf_points,
                      region_centres)
@@ -68,7 +68,6 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     from ..build import build, controller_parts
     from ..codegen.controller import controller_cdef
     from ..cosim import build_c_controller
-    from ..mpc import solve_condensed
 
     scenarios_supported(cfg)
     t_start = time.perf_counter()
@@ -248,82 +247,13 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     stack_measured = int(stack_words[0] - stack_words[1])
 
     # ---------------- DAQP
+    dr = measure_daqp(tools, res, recs, daqp_extra, daqp_phase, quick, root, files, daqp_src, ctl_sources,
+                      ctl_dir, name, reps, progress, cmds)
     names = [d.spec.name for d in res.designs]
-    if daqp_phase is None:
-        qp_phase = max(range(len(names)), key=lambda i: res.trees[i].stats.n_regions)
-    elif daqp_phase in names:
-        qp_phase = names.index(daqp_phase)
-    else:
-        raise ValueError(f"--daqp-phase: unknown phase {daqp_phase!r}; phases: {', '.join(names)}")
-    dq = res.designs[qp_phase]
-    pq = len(dq.cmpc.theta_names)
-    theta_qp = np.vstack([r.theta[r.phase == qp_phase, :pq] for r in recs]).astype(np.float32)
-    # DAQP warm-starts from the previous sample's working set, except where the phase's QP is
-    # entered (a switch into the phase: nothing to warm-start from), which is a cold start
-    cold = np.concatenate([np.diff(np.concatenate([[0], (r.phase == qp_phase).astype(int)]))[r.phase == qp_phase] > 0
-                           for r in recs]).astype(np.uint8)
-    # a θ the controller could not form (bad readings) is no QP to solve; the next one is cold
-    fin = np.all(np.isfinite(theta_qp), axis=1)
-    after_gap = np.concatenate([[False], ~fin[:-1]])
-    cold = (cold.astype(bool) | after_gap)[fin].astype(np.uint8)
-    theta_qp = theta_qp[fin]
-    if quick and theta_qp.shape[0] > 200:
-        keep = np.linspace(0, theta_qp.shape[0] - 1, 200).astype(int)
-        theta_qp, cold = theta_qp[keep], cold[keep]
-    if cold.size:
-        cold[0] = 1
-    # DAQP is driven at the same points as the law: the recorded θ, the θ that reach the
-    # deepest leaves of the phase's tree and the centre of every critical region — each of
-    # those an isolated point, so a cold start (as at the switch into the phase)
-    n_qp_recorded = theta_qp.shape[0]
-    extra = daqp_extra[qp_phase][:, :pq].astype(np.float32)
-    theta_qp = np.vstack([theta_qp, extra])
-    cold = np.concatenate([cold, np.ones(extra.shape[0], np.uint8)])
-    progress(f"DAQP on {n_qp_recorded} recorded θ and {theta_qp.shape[0] - n_qp_recorded} "
-             f"worst-case-path and region-centre θ of phase {dq.spec.name} ...")
-    ddir = root / "daqp"
-    ddir.mkdir()
-    for fn, text in files.items():
-        (ddir / fn).write_text(text)
-    write_daqp_tables(ddir, dq.cmpc, theta_qp, cold)
-    daqp_c = sorted((daqp_src / "src").glob("*.c"))
-    dinc = [daqp_src / "include", ddir]
-    dexe = ddir / "bench_host_daqp"
-    host_build(tools, [*daqp_c, ddir / "daqp_glue.c", ddir / "host_main.c"], dinc, dexe,
-                defines=("-DBENCH_HOST_DAQP", "-DDAQP_SINGLE_PRECISION"), strict=False, log=cmds)
-    _, dhost_ns, dhost_words = host_run(dexe, max(3, reps // 4), cmds)
-    lexe = ddir / "bench_host_law"
-    host_build(tools, [*ctl_sources, ddir / "host_main.c"], [ctl_dir, ddir], lexe,
-                defines=("-DBENCH_HOST_LAW", f'-DBENCH_LAW_HEADER="{name}.h"',
-                         f"-DBENCH_LAW_FN(t,z,li)={name}_phase_law({qp_phase}u,t,z,li)"), log=cmds)
-    _, lhost_ns, _ = host_run(lexe, max(3, reps // 4), cmds)
-    dobj = ddir / "obj_daqp"
-    dobj.mkdir()
-    daqp_objs = compile_arm(tools, [*daqp_c, ddir / "daqp_glue.c"], dobj, dinc,
-                             ["-std=c99", *TARGET_OPT, "-DDAQP_SINGLE_PRECISION", "-fstack-usage"], cmds)
-    dh_objs = compile_arm(tools, [ddir / "startup.c", ddir / "daqp_main.c"], dobj, dinc,
-                           [*STRICT_FLAGS, *TARGET_OPT], cmds)
-    delf = ddir / "bench_daqp.elf"
-    link_arm(tools, [*dh_objs, *daqp_objs], delf, ddir / "an386.ld", cmds)
-    dseg, dconsole, ddis, n_dlogged = measure_target(tools, delf, {"harness": dh_objs, "daqp": daqp_objs}, cmds)
-    dstack, dwords = parse_console(dconsole)
-    nq = dq.cmpc.mpqp.H.shape[0]
-    dwords = dwords.reshape(theta_qp.shape[0], nq + 2)
-    # segment 0 is the set-up; the solves follow
-    d_ins, d_lo, d_hi = dseg.instructions[1:], dseg.cycles_lo[1:], dseg.cycles_hi[1:]
-    z_m4 = dwords[:, :nq].view(np.float32).astype(float)
-    flags = dwords[:, nq].astype(np.int32)
-    iters = dwords[:, nq + 1].astype(np.int64)
-    du, disagree = [], 0
-    for th, z, fl in zip(theta_qp.astype(float), z_m4, flags):
-        thc = np.clip(th, dq.cmpc.theta_min_phys, dq.cmpc.theta_max_phys)
-        zr, _ = solve_condensed(dq.cmpc, thc)
-        disagree += int((zr is None) != (fl < 0))
-        if zr is not None and fl > 0:
-            du.append(float(np.max(np.abs(dq.cmpc.first_move(thc, z) - dq.cmpc.first_move(thc, zr)))))
-    size_daqp = object_sizes(tools, daqp_objs, cmds)
-    daqp_lib = linked_size(tools, delf, all_symbols([*daqp_objs, *dh_objs], tools))
-    daqp_linked = linked_of(tools, delf, all_symbols(daqp_objs, tools))
+    dq, theta_qp, n_qp_recorded, cold = dr.design, dr.theta, dr.n_recorded, dr.cold
+    dhost_ns, lhost_ns, d_ins, d_lo, d_hi = dr.host_ns, dr.law_host_ns, dr.instructions, dr.cycles_lo, dr.cycles_hi
+    flags, iters, du, disagree = dr.exitflags, dr.iterations, dr.u_diffs, dr.disagreements
+    size_daqp, daqp_lib, daqp_linked, dstack, n_dlogged = dr.size, dr.library_bytes, dr.linked, dr.stack, dr.n_logged
     ctl_linked = linked_of(tools, elf, all_symbols(ctl_objs, tools))
     ctl_lib = linked_size(tools, elf, all_symbols([*ctl_objs, *h_objs], tools))
 
