@@ -12,7 +12,7 @@ the same. Three tools make the output canonical:
 
 * :func:`refine_dare` — the Riccati solution of :func:`scipy.linalg.solve_discrete_are` (a
   QZ method) is only accurate to about :math:`10^{-7}` of a row of the Kalman gain on the
-  nutrunner (measured between the ``Haswell`` and ``SkylakeX`` kernels on identical inputs);
+  shipped example config (measured between the ``Haswell`` and ``SkylakeX`` kernels on identical inputs);
   Newton's method with residuals in extended precision brings it to the solution of the
   float64 data to about :math:`10^{-16}`, far below the Q31 step :math:`2^{-31}`.
 * :func:`matmul` and :func:`expm` — products and the matrix exponential formed outside BLAS,
@@ -40,7 +40,7 @@ the same. Three tools make the output canonical:
   float32 rounding of the largest term (and far below the float32 evaluation error of the
   dot product), and a factor :math:`2^{14}` coarser than the largest noise measured between
   the ``Haswell`` and ``SkylakeX`` kernels (:math:`2^{-42} s_i`, in the hyperplanes of the
-  nutrunner's tightening law, which come out of the mpQP solver's LAPACK calls; most entries
+  shipped example's tightening law, which come out of the mpQP solver's LAPACK calls; most entries
   carry far less). Two kernels' values round to different grid points only if one lies within
   the noise of a grid midpoint: a probability of at most :math:`2^{-13}` for the noisiest entry.
   The Kalman gain (noise :math:`2^{-52}` of its rows after :func:`refine_dare`) keeps
@@ -188,7 +188,7 @@ def canonical_center(c, lo, hi, bits: int = 16) -> np.ndarray:
     For centres that are arbitrary in exact arithmetic (the law centre of the float32 law
     ``K (θ - c) + (K c + k)`` is any point near the law's regions), a coarse grid removes
     the kernel noise of the computed value (measured: :math:`10^{-11}` of the width on the
-    nutrunner's laws): it lies within the noise of a grid midpoint with probability about
+    shipped example's laws): it lies within the noise of a grid midpoint with probability about
     :math:`2 \\cdot 10^{-11} \\cdot 2^{16} \\approx 10^{-6}` per entry.
     """
     c = np.asarray(c, dtype=np.float64)

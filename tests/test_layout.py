@@ -25,7 +25,7 @@ PKG = ROOT / "empc"
 #: Owned by other branches for now (the bench split): left out of the checks, named here so
 #: that the exception is visible. The two compatibility modules forward old import paths used
 #: by those files and by tests/test_observer_c.py.
-PENDING = {"empc/bench.py", "empc/observer/m4cost.py"}
+PENDING = {"empc/observer/m4cost.py"}
 COMPAT = {"empc/observer/nutrunner.py", "empc/observer/scenario.py", "empc/observer/cbuild.py"}
 #: The solver's comments and its shipped benchmark problems name the reference plant
 #: (empc/mpqp is another branch's).

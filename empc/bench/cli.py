@@ -47,7 +47,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``empc bench [CONFIG] --json PATH [--clock-mhz 168] [--quick] [--memory MODEL]`` to ``subparsers``."""
     p = subparsers.add_parser("bench", help="per-sample cost: host time, Cortex-M4F instructions and cycles "
                                             "(qemu), flash/RAM/stack, and DAQP online for comparison")
-    p.add_argument("config", nargs="?", default=None, help="config TOML (default: the nutrunner example)")
+    p.add_argument("config", nargs="?", default=None, help="config TOML (default: the shipped example config)")
     p.add_argument("--json", metavar="PATH", help="write the figures as JSON")
     p.add_argument("--clock-mhz", type=float, default=168.0, help="target clock for the verdict (default 168)")
     p.add_argument("--quick", action="store_true", help="shorter runs and fewer worst-case points")

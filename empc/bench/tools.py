@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 from dataclasses import dataclass
+
+from ..toolchain import M4_FLAGS, STRICT_FLAGS, CompilerNotFound, find_arm_toolchain, find_compiler
 
 __all__ = ["BenchError", "Tools", "find_tools", "run_tool", "M4_FLAGS", "STRICT_FLAGS", "TARGET_OPT",
            "QEMU_MACHINE"]
 
 
-M4_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard")
-STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror")
 # -fno-tree-loop-distribute-patterns: GCC would turn the runtime's short copy and zeroing
 # loops (a few floats) into calls to newlib-nano's byte-wise memmove/memset, several times
 # slower than the loop itself; the CMake toolchain file sets the same flag
@@ -39,20 +38,24 @@ class Tools:
 
 
 def find_tools() -> Tools:
-    """Locate the host compiler, the GNU Arm toolchain and qemu; raise naming what is missing."""
-    names = {"cc": os.environ.get("CC", "gcc"), "arm_gcc": "arm-none-eabi-gcc",
-             "arm_objdump": "arm-none-eabi-objdump", "arm_nm": "arm-none-eabi-nm",
-             "arm_size": "arm-none-eabi-size", "qemu": "qemu-system-arm"}
-    found, missing = {}, []
-    for key, prog in names.items():
-        path = shutil.which(prog)
-        if path is None:
-            missing.append(prog)
-        found[key] = path
+    """Locate the host compiler, the GNU Arm toolchain (:mod:`empc.toolchain`) and qemu; raise
+    :class:`BenchError` naming what is missing."""
+    missing = []
+    try:
+        cc = find_compiler()
+    except CompilerNotFound:
+        cc, missing = None, ["a host C compiler ($CC, gcc or cc)"]
+    try:
+        arm = find_arm_toolchain()
+    except CompilerNotFound as exc:
+        arm, missing = None, [*missing, str(exc).split(" not on PATH")[0]]
+    qemu = shutil.which("qemu-system-arm")
+    if qemu is None:
+        missing.append("qemu-system-arm")
     if missing:
         raise BenchError(f"empc bench needs {', '.join(missing)} on PATH (Debian: gcc, gcc-arm-none-eabi, "
                          "libnewlib-arm-none-eabi, qemu-system-arm)")
-    return Tools(**found)
+    return Tools(cc=cc, arm_gcc=arm.gcc, arm_objdump=arm.objdump, arm_nm=arm.nm, arm_size=arm.size, qemu=qemu)
 
 
 def run_tool(cmd, what: str, log: list | None = None, **kw) -> subprocess.CompletedProcess:

@@ -154,3 +154,12 @@ class PlantModel:
         """The model's evaluation campaign of a built controller, for ``empc report``:
         ``(campaign, markdown_tables(bench) -> str, write_report(out, bench, title))``."""
         raise ValueError(f"plant.model = {self.name!r}: empc report has no campaign for this model")
+
+    def bench_scenarios(self, cfg, res, ctl, quick: bool = False):
+        """Closed-loop runs of the compiled controller ``ctl`` recorded for ``empc bench``: a list of
+        :class:`empc.bench.recording.Recording` (readings, outputs, phases and θ of every sample)."""
+        raise ValueError(f"plant.model = {self.name!r}: empc bench has no closed-loop scenarios for this model")
+
+    def has_bench_scenarios(self) -> bool:
+        """Whether :meth:`bench_scenarios` is provided (checked before the bench builds anything)."""
+        return type(self).bench_scenarios is not PlantModel.bench_scenarios

@@ -8,6 +8,7 @@
 * :mod:`.baselines`, :mod:`.scenarios`, :mod:`.metrics`, :mod:`.plots` — the thesis
   baselines, the named ``empc simulate`` scenarios, their metrics and plots;
 * :mod:`.campaign`, :mod:`.report` — the ``empc report`` evaluation of a built controller;
+* :mod:`.bench` — the closed-loop runs ``empc bench`` records;
 * :mod:`.model` — :class:`~.model.NutrunnerModel`, the :class:`empc.models.base.PlantModel`.
 
 ``from empc.models import nutrunner as nr`` gives the plant functions (:mod:`.plant`).

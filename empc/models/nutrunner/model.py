@@ -78,6 +78,10 @@ class NutrunnerModel(PlantModel):
         from .plots import plot_nutrunner_run
         plot_nutrunner_run(trajectory, path, title, params.value("N"))
 
+    def bench_scenarios(self, cfg, res, ctl, quick=False):
+        from .bench import record_scenarios
+        return record_scenarios(cfg, res, ctl, quick)
+
     def run_report(self, cfg, res, seeds, robust_seeds, workdir):
         from .campaign import run_campaign
         from .report import markdown_tables, write_report

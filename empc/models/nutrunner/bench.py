@@ -1,15 +1,15 @@
 """The nutrunner's bench scenarios: closed-loop runs recorded for ``empc bench``.
 
-The rest of :mod:`empc.bench` calls only :func:`record_scenarios` (and :func:`scenario_list`);
-this is the one module of the bench that knows the plant.
+:meth:`NutrunnerModel.bench_scenarios <empc.models.nutrunner.model.NutrunnerModel.bench_scenarios>`
+calls :func:`record_scenarios`; :mod:`empc.bench` reaches it only through the plant model.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .recording import Recorder, Recording
-from .tools import BenchError
+from ...bench.recording import Recorder, Recording
+from ...bench.tools import BenchError
 
 __all__ = ["scenario_list", "record_scenarios"]
 
@@ -32,9 +32,9 @@ def scenario_list(cfg, quick: bool):
 
 def record_scenarios(cfg, res, ctl, quick: bool = False) -> list[Recording]:
     """Run the compiled controller ``ctl`` in closed loop on each bench scenario."""
-    from ..sim import simulate
+    from ...sim import simulate
 
-    from ..models import nutrunner as nr
+    from . import plant as nr
 
     p_of_phase = [len(d.cmpc.theta_names) for d in res.designs]
     out = []
