@@ -139,6 +139,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as exc:
             raise ValueError(f"--bench: cannot read {args.bench!r}: {exc}") from None
     out = Path(args.output) if args.output else Path("report")
+    from .outdir import check_output_dir
+    check_output_dir(out, "-o", marker="campaign.json")  # refuse a foreign folder before the campaign
     with tempfile.TemporaryDirectory() as tmp:
         try:
             res = build(cfg, Path(tmp) / cfg.name)

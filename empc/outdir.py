@@ -45,9 +45,9 @@ class OutputDirError(ValueError):
     """The output folder is not empc's to replace, or cannot be written (one-line message)."""
 
 
-def _marker_files(out: Path) -> set[str] | None:
-    """The file names listed by ``out/build.json`` if it is empc's marker, else ``None``."""
-    path = out / MARKER
+def _marker_files(out: Path, marker: str = MARKER) -> set[str] | None:
+    """The file names listed by ``out/<marker>`` if it is empc's marker, else ``None``."""
+    path = out / marker
     if not path.is_file() or path.is_symlink():
         return None
     try:
@@ -58,7 +58,7 @@ def _marker_files(out: Path) -> set[str] | None:
         return None
     if not all(isinstance(f, str) for f in doc["files"]):
         return None
-    return set(doc["files"]) | {MARKER}
+    return set(doc["files"]) | {marker}
 
 
 def _probe_writable(folder: Path, what: str) -> None:
@@ -72,7 +72,7 @@ def _probe_writable(folder: Path, what: str) -> None:
         raise OutputDirError(f"{what}: {str(folder)!r} is not writable ({exc.strerror or exc})") from None
 
 
-def check_output_dir(out_dir: str | os.PathLike, what: str = "output folder") -> Path:
+def check_output_dir(out_dir: str | os.PathLike, what: str = "output folder", marker: str = MARKER) -> Path:
     """Check that ``out_dir`` may be (re)placed by empc (see the module docstring).
 
     Parameters
@@ -81,6 +81,9 @@ def check_output_dir(out_dir: str | os.PathLike, what: str = "output folder") ->
         The folder to be written.
     what : str
         How the folder is named in messages (e.g. ``"-o"``).
+    marker : str
+        The marker file of this kind of folder (``build.json`` for ``empc build``,
+        ``campaign.json`` for ``empc report``): a JSON object with ``empc_version`` and ``files``.
 
     Returns
     -------
@@ -104,11 +107,11 @@ def check_output_dir(out_dir: str | os.PathLike, what: str = "output folder") ->
         except OSError as exc:
             raise OutputDirError(f"{what}: cannot read {str(out)!r} ({exc.strerror or exc})") from None
         if entries:
-            allowed = _marker_files(out)
+            allowed = _marker_files(out, marker)
             if allowed is None:
                 raise OutputDirError(
                     f"{what}: {str(out)!r} is not empty and was not written by empc (no empc "
-                    f"{MARKER}); refusing to replace it — name a new or empty folder")
+                    f"{marker}); refusing to replace it — name a new or empty folder")
             foreign = [e for e in entries
                        if e not in allowed or (out / e).is_symlink() or not (out / e).is_file()]
             if foreign:
@@ -141,9 +144,12 @@ def _mkdir_fresh(parent: Path, stem: str) -> Path:
     raise OutputDirError(f"cannot create a temporary folder in {str(parent)!r}")
 
 
-def write_output_dir(out_dir: str | os.PathLike, files: Mapping[str, str],
-                     what: str = "output folder") -> Path:
-    """Write ``files`` (name → text) as the folder ``out_dir``, atomically.
+def write_output_dir(out_dir: str | os.PathLike, files: Mapping[str, str | bytes],
+                     what: str = "output folder", marker: str = MARKER) -> Path:
+    """Write ``files`` (name → text, or bytes for binary files) as the folder ``out_dir``, atomically.
+
+    Without the ``marker`` file among ``files`` (see :func:`check_output_dir`) the folder is
+    written once and refused as foreign afterwards.
 
     ``out_dir`` is checked again (:func:`check_output_dir`) just before it is replaced, so a
     file that appeared during the build is not deleted. Names must be plain file names.
@@ -158,7 +164,7 @@ def write_output_dir(out_dir: str | os.PathLike, files: Mapping[str, str],
     for name in files:
         if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
             raise ValueError(f"files: {name!r} is not a plain file name")
-    check_output_dir(out, what)
+    check_output_dir(out, what, marker)
     parent = out.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)  # mode 0o777 & ~umask
@@ -168,8 +174,13 @@ def write_output_dir(out_dir: str | os.PathLike, files: Mapping[str, str],
     old = None
     try:
         for name in sorted(files):
-            with open(tmp / name, "w", encoding="utf-8", newline="\n") as fh:
-                fh.write(files[name])
+            data = files[name]
+            if isinstance(data, bytes):
+                with open(tmp / name, "wb") as fh:
+                    fh.write(data)
+            else:
+                with open(tmp / name, "w", encoding="utf-8", newline="\n") as fh:
+                    fh.write(data)
         if out.exists():
             old = parent / f".{out.name}.old-{secrets.token_hex(6)}"
             os.rename(out, old)

@@ -32,6 +32,34 @@ def test_report_writes_html_markdown_and_plots(tmp_path, capsys, quick_run):
     assert kj["k_j −10 % (54 Nm/rad)"] < 49.5 and kj["k_j +10 % (66 Nm/rad)"] > 50.5  # the known sensitivity
     for p in ("trajectories.png", "robustness.png", "timing.png"):
         assert (out / p).read_bytes()[:4] == b"\x89PNG"
+    # campaign.json is the folder's marker: it lists every file, so empc may replace the folder;
+    # a file the user adds makes it foreign, and a second report is refused before it runs
+    assert doc["files"] == names and doc["empc_version"]
+    (out / "notes.txt").write_text("mine")
+    assert main(["report", "-o", str(out), "--seeds", "2"]) == 2
+    assert "'notes.txt', which empc did not write" in capsys.readouterr().err
+    assert (out / "notes.txt").read_text() == "mine" and (out / "report.md").read_text() == md
+
+
+def test_report_refuses_a_foreign_folder_before_the_campaign(tmp_path, capsys, monkeypatch):
+    """`empc report -o DIR` never deletes a folder empc did not write (it used to rmtree it)."""
+    import empc.build
+
+    def no_build(*a, **k):
+        raise AssertionError("the controller was built although the output folder is refused")
+
+    monkeypatch.setattr(empc.build, "build", no_build)
+    own = tmp_path / "proj"
+    own.mkdir()
+    (own / "my.toml").write_text("name = 'x'\n")
+    assert main(["report", "-o", str(own), "--seeds", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "was not written by empc" in err and "campaign.json" in err
+    assert (own / "my.toml").read_text() == "name = 'x'\n"
+    (tmp_path / "afile").write_text("data")
+    assert main(["report", "-o", str(tmp_path / "afile"), "--seeds", "1"]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+    assert (tmp_path / "afile").read_text() == "data"
 
 
 def test_report_rejects_bad_arguments(tmp_path, capsys):

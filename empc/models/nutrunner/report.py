@@ -11,8 +11,6 @@ from __future__ import annotations
 import html
 import json
 import math
-import os
-import shutil
 import tempfile
 from pathlib import Path
 
@@ -177,30 +175,35 @@ def markdown_tables(camp: Campaign, build_desc: dict, bench: dict | None = None)
 
 def write_report(out_dir, camp: Campaign, build_desc: dict, N: float, bench: dict | None = None,
                  title: str = "empc report") -> Path:
-    """Write ``report.html``, ``report.md`` and the PNGs into ``out_dir`` (atomically)."""
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    """Write ``report.html``, ``report.md``, ``campaign.json`` and the PNGs as the folder ``out_dir``.
+
+    Written by :func:`empc.outdir.write_output_dir` (atomically; ``campaign.json`` is the folder's
+    marker, listing the files): an existing folder is replaced only when empc wrote it, never a
+    folder holding anything else (:class:`empc.outdir.OutputDirError`).
+    """
+    from ... import __version__
+    from ...outdir import write_output_dir
+
+    files: dict[str, str | bytes] = {}
+    with tempfile.TemporaryDirectory() as tmp_name:  # matplotlib writes to paths
+        tmp = Path(tmp_name)
         _trajectory_plot(camp, tmp / "trajectories.png", N)
         _robust_plot(camp, tmp / "robustness.png")
         has_timing = bool(bench) and _timing_plot(bench, tmp / "timing.png")
-        md = f"# {title}\n\n![trajectories](trajectories.png)\n\n" + markdown_tables(camp, build_desc, bench)
-        md += "\n![robustness](robustness.png)\n" + ("\n![timing](timing.png)\n" if has_timing else "")
-        (tmp / "report.md").write_text(md, encoding="utf-8")
-        (tmp / "report.html").write_text(_html(md, title), encoding="utf-8")
-        (tmp / "campaign.json").write_text(json.dumps({
-            "monte_carlo": camp.mc.__dict__, "full_state": camp.full_state.__dict__,
-            "baselines": [{"scenario": n, **s.__dict__, "preload_N": p} for n, s, p in camp.baselines],
-            "robustness": [s.__dict__ for _, s in camp.robust], "seconds": camp.seconds,
-        }, indent=2, default=float) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        os.rename(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out
+        for png in sorted(tmp.glob("*.png")):
+            files[png.name] = png.read_bytes()
+    md = f"# {title}\n\n![trajectories](trajectories.png)\n\n" + markdown_tables(camp, build_desc, bench)
+    md += "\n![robustness](robustness.png)\n" + ("\n![timing](timing.png)\n" if has_timing else "")
+    files["report.md"] = md
+    files["report.html"] = _html(md, title)
+    names = sorted([*files, "campaign.json"])
+    files["campaign.json"] = json.dumps({
+        "empc_version": __version__, "files": names,
+        "monte_carlo": camp.mc.__dict__, "full_state": camp.full_state.__dict__,
+        "baselines": [{"scenario": n, **s.__dict__, "preload_N": p} for n, s, p in camp.baselines],
+        "robustness": [s.__dict__ for _, s in camp.robust], "seconds": camp.seconds,
+    }, indent=2, default=float) + "\n"
+    return write_output_dir(out_dir, files, what="-o", marker="campaign.json")
 
 
 def _html(md: str, title: str) -> str:
