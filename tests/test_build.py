@@ -487,3 +487,17 @@ def test_soft_joint_config_closes_the_loop(tmp_path):
     assert m["final_torque_Nm"] == pytest.approx(50.0, abs=0.4)
     assert m["joint_stop_s"] < 0.13 and not m["loosened"]
     assert (tr.info["phase"].astype(int) == 3).any()  # released
+
+
+def test_the_header_states_the_true_measurement_delay(built):
+    """``<name>.h`` says how many samples the readings are delayed by: the observer's ``d``, the
+    config's sensor delay over ``Ts`` and ``build.json``'s ``delay_samples`` (it once said 0 for
+    a 1 ms delay: wired as the header said, the tool stopped at 46.8 Nm)."""
+    import re
+
+    cfg, res = built
+    d = res.observer.d
+    assert d == round(cfg.sensor.delay / cfg.Ts) == res.description["delay_samples"]
+    assert d > 0  # the shipped config has a 1 ms delay at 4 kHz
+    m = re.search(r"delayed by (\d+) samples", res.files[f"{cfg.name}.h"])
+    assert m and int(m.group(1)) == d

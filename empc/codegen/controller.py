@@ -106,13 +106,13 @@ def _context(name, phases, switches, observer, Ts, y_names, u_names, initial):
             d["theta_scale"] = [c_float32(2.0 ** (31 - int(e))) for e in p.fixed.theta_exp]
             d["u_unscale"] = [c_float32(2.0 ** (int(e) - 31)) for e in p.fixed.u_exp]
         ph.append(d)
-    u_safe = phases[initial].tree.u_safe if hasattr(phases[initial].tree, "u_safe") else np.zeros(nu)
+    u_safe = phases[initial].tree.u_safe
     inputs = dict(name=name, switches=sw, conditions=conds, weights=weights, phases=ph,
                   obs=observer.name, Ts=Ts, y=list(y_names), u=list(u_names), initial=initial)
     return dict(banner=banner(inputs), name=name, NAME=name.upper(), obs_name=observer.name,
                 phases=ph, switches=sw, conditions=conds, weights=weights,
                 nu=nu, ny=len(y_names), y_names=list(y_names), u_names=list(u_names), initial=initial,
-                Ts_us=f"{Ts * 1e6:g}", delay=observer.delay if hasattr(observer, "delay") else 0,
+                Ts_us=f"{Ts * 1e6:g}", delay=int(observer.d),
                 u_safe=[c_float32(v) for v in np.ravel(u_safe)])
 
 

@@ -4,7 +4,7 @@
  * @brief Hybrid explicit-MPC controller "nutrunner": observer, supervisor, one law per phase.
  *
  * Call nutrunner_init() once, then nutrunner_step() once per sample (250 µs) with the
- * sensor readings as they arrive (delayed by 0 samples). State lives in the
+ * sensor readings as they arrive (delayed by 4 samples). State lives in the
  * caller-owned nutrunner_state_t; no malloc, no stdio, no globals.
  *
  * Readings y (in this order): i, omega, T_t, psi_ddot, phi.
