@@ -63,7 +63,7 @@ def figures(d: dict) -> str:
         f"({d['daqp_iterations_max']} iterations at most).",
         "",
         "Where the instructions of a step go (by the object file of each executed function: law = "
-        "`<name>_<phase>_law.c`; observer = `empc_observer.c`, `empc_fixed.c`, `<name>_obs.c`; "
+        "`<name>_<phase>_law.c`; observer = `empc_obs_f32.c`, `empc_obs_q31.c`, `empc_fixed.c`, `<name>_obs.c`; "
         "supervisor = `empc_supervisor.c`, `empc_controller.c`, `<name>.c`; library = libc):", "",
         "| part | worst recorded step | max over steps | median |", "|---|---|---|---|",
     ]

@@ -1099,7 +1099,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     law_objs = [o for o in ctl_objs if o.stem.endswith("_law")]
     progress("counting Cortex-M4 instructions under qemu ...")
     t0 = time.perf_counter()
-    obs_objs = [o for o in ctl_objs if o.stem.endswith("_obs") or o.stem in ("empc_observer", "empc_fixed")]
+    obs_objs = [o for o in ctl_objs if o.stem.endswith("_obs") or o.stem.startswith("empc_obs_") or o.stem == "empc_fixed"]
     seg, console, dis, n_logged = measure_target(
         tools, elf, {"harness": h_objs, "law": law_objs, "observer": obs_objs,
                      "supervisor": [o for o in ctl_objs if o not in law_objs and o not in obs_objs]}, cmds)
@@ -1146,7 +1146,7 @@ def run_bench(cfg, clock_mhz: float = 168.0, quick: bool = False, workdir: Path 
     ins_step = seg.instructions[steps]
     lo_step, hi_step = seg.cycles_lo[steps], seg.cycles_hi[steps]
     law_i, law_lo, law_hi = (a[steps] for a in seg.by_category["law"])
-    # where the instructions of a step go: law, observer (empc_observer, empc_fixed and the
+    # where the instructions of a step go: law, observer (empc_obs_*, empc_fixed and the
     # generated observer glue), supervisor (empc_supervisor, empc_controller and the generated
     # controller glue), library (memcpy and friends)
     by_cat = {c: v[0][steps] for c, v in seg.by_category.items()}

@@ -13,7 +13,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from empc.codegen.observer import render_observer
+from empc.codegen.observer import RUNTIME_FILES, render_observer
 from empc.observer.analysis import error_bound
 from empc.observer.cbuild import CObserver, CompilerNotFound, build_c_observer, compile_strict, find_compiler
 from empc.observer.fixed import FixedObserver, to_q31
@@ -296,13 +296,13 @@ def test_generated_sources_compile_strictly_at_several_levels(design, clib):
     for opt in ("-O0", "-O2", "-Os"):
         compile_strict(files, clib.out_dir, (opt,))
     # the runtime on its own (it compiles and is tested without generated code)
-    compile_strict([clib.out_dir / "empc_fixed.c", clib.out_dir / "empc_observer.c"], clib.out_dir)
+    compile_strict([clib.out_dir / n for n in ("empc_fixed.c", "empc_obs_q31.c", "empc_obs_f32.c")], clib.out_dir)
 
 
 def test_runtime_copied_verbatim_and_render_deterministic(design, clib):
     from empc.codegen.render import RUNTIME_DIR
 
-    for name in ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_observer.c"):
+    for name in RUNTIME_FILES:
         assert (clib.out_dir / name).read_bytes() == (RUNTIME_DIR / name).read_bytes()
     a = render_observer(design)
     b = render_observer(nutrunner_observer())

@@ -7,9 +7,10 @@ Output files (for observer name ``obs``):
   ``obs_init_{q31,f32}``, ``obs_set_*``, ``obs_step_*``, ``obs_reset_*``, ``obs_input_*``, ``obs_offset_*``,
   ``obs_mode_*``;
 * ``obs.c`` — the ``static const`` tables (fixed-width types) and the glue calling
-  ``c_runtime/empc_observer.c``;
-* the runtime files ``empc_types.h``, ``empc_fixed.{h,c}``, ``empc_observer.{h,c}``, copied
-  verbatim.
+  observer runtime (``c_runtime/empc_obs_f32.c``, ``c_runtime/empc_obs_q31.c``);
+* the runtime files ``empc_types.h``, ``empc_fixed.{h,c}``, ``empc_observer.h`` (the API),
+  ``empc_obs_layout.h``, ``empc_obs_kernels.h`` (internal), ``empc_obs_q31.c``,
+  ``empc_obs_f32.c``, copied verbatim.
 
 Every decision (Q-formats, shifts, layout) is made in Python; the templates only print.
 """
@@ -28,7 +29,8 @@ from .render import banner, c_float32, c_ident, c_int, environment, runtime_sour
 
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
 
-RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_observer.c")
+RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_obs_layout.h",
+                 "empc_obs_kernels.h", "empc_obs_q31.c", "empc_obs_f32.c")
 
 
 def mem_len(design: ObserverDesign) -> int:
@@ -43,7 +45,7 @@ def off_now(design: ObserverDesign) -> int:
 
 
 def layout(design: ObserverDesign) -> dict:
-    """Offsets of the memory array's parts (``obs_layout`` in ``c_runtime/empc_observer.c``;
+    """Offsets of the memory array's parts (``obs_layout`` in ``c_runtime/empc_obs_layout.h``;
     the float table carries them, ``empc_obs_layout_t``): ``xp`` at 0, ``xc`` at ``nx_max``."""
     nx, ny, nu, d = design.nx_max, design.ny, design.m, design.d
     ub = 2 * nx

@@ -86,7 +86,8 @@ def measure(workdir: Path) -> dict:
     flags = [*b.M4_FLAGS, *b.STRICT_FLAGS, *b.TARGET_OPT]
     objs = {}
     for src, grp in ((workdir / "m4cost_main.c", "h"), (workdir / "startup.c", "h"),
-                     (gen / "empc_observer.c", "o"), (gen / "nutrunner_obs.c", "o")):
+                     (gen / "empc_obs_q31.c", "o"), (gen / "empc_obs_f32.c", "o"),
+                     (gen / "nutrunner_obs.c", "o")):
         obj = workdir / (src.stem + ".o")
         subprocess.run([tools.arm_gcc, *flags, f"-I{gen}", f"-I{workdir}", "-c", str(src), "-o", str(obj)],
                        check=True)

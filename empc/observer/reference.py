@@ -70,7 +70,7 @@ def _mv(A: np.ndarray, x: np.ndarray, B: np.ndarray | None = None, u: np.ndarray
 
     The order (``A`` columns, then ``B`` columns, then ``c``; one rounding per product and per
     sum, starting from the first product ``A[:, 0] x_0``) is the order of the dense kernels
-    (``cm_f32``) in ``c_runtime/empc_observer.c`` (which carry several rows at once but never
+    (``cm_f32``) in ``c_runtime/empc_obs_kernels.h`` (which carry several rows at once but never
     reassociate a row), so with float32 the result is bit-identical to the C compiled without
     floating-point contraction. ``A`` has at least one column.
     """
