@@ -49,7 +49,7 @@ static void empc_ctl_theta_u(const empc_ctl_t *c, empc_ctl_hdr_t *h)
     }
 }
 
-empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, const float32_t *y,
+EMPC_RAMFUNC empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, const float32_t *y,
                             float32_t *u)
 {
     empc_status_t st;
@@ -108,7 +108,7 @@ empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, c
     return st;
 }
 
-empc_status_t empc_ctl_theta_q31(uint8_t p, const float32_t *theta_scale, const float32_t *theta,
+EMPC_RAMFUNC empc_status_t empc_ctl_theta_q31(uint8_t p, const float32_t *theta_scale, const float32_t *theta,
                                 q31_t *tq, uint8_t nu, float32_t *u, uint16_t *law_index)
 {
     uint8_t j;
@@ -146,7 +146,7 @@ empc_status_t empc_ctl_theta_q31(uint8_t p, const float32_t *theta_scale, const 
     return EMPC_STATUS_OK;
 }
 
-void empc_ctl_u_f32(uint8_t nu, const float32_t *u_unscale, const q31_t *uq, float32_t *u)
+EMPC_RAMFUNC void empc_ctl_u_f32(uint8_t nu, const float32_t *u_unscale, const q31_t *uq, float32_t *u)
 {
     uint8_t j;
     for (j = 0; j < nu; j++) {

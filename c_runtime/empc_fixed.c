@@ -18,7 +18,7 @@ static int64_t empc_u64_to_s64(uint64_t u)
     return -(int64_t)(~u) - 1;
 }
 
-q63_t empc_rshift_round_q63(q63_t acc, uint8_t k)
+EMPC_RAMFUNC q63_t empc_rshift_round_q63(q63_t acc, uint8_t k)
 {
     uint64_t mag;
     uint64_t r;
@@ -38,7 +38,7 @@ q63_t empc_rshift_round_q63(q63_t acc, uint8_t k)
     return (acc < 0) ? -(int64_t)r : (int64_t)r;
 }
 
-q31_t empc_sat_q31(q63_t v, empc_status_t *st)
+EMPC_RAMFUNC q31_t empc_sat_q31(q63_t v, empc_status_t *st)
 {
     if (v > (q63_t)EMPC_Q31_MAX) {
         *st |= EMPC_STATUS_SATURATED;
@@ -56,7 +56,7 @@ q31_t empc_add3_sat_q31(q31_t a, q31_t b, q31_t c, empc_status_t *st)
     return empc_sat_q31((q63_t)a + (q63_t)b - (q63_t)c, st);
 }
 
-void empc_affine_q31(const empc_affine_q31_t *op, const q31_t *a, uint8_t na,
+EMPC_RAMFUNC void empc_affine_q31(const empc_affine_q31_t *op, const q31_t *a, uint8_t na,
                      const q31_t *b, q31_t *out, empc_status_t *st)
 {
     uint8_t i;

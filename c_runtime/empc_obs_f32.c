@@ -71,7 +71,7 @@ static uint32_t op_offset(uint32_t nx, uint32_t nu, uint32_t len)
 
 /* x_out = Phi^L x + sum_{i<L} Phi^(L-1-i) (Gamma u_i + gamma) of mode m, as the one operator
  * [P_L W_L] [x; u_0; ...; u_(L-1)] + c_L (column-major, see empc_obs_mode_f32_t). 1 <= L <= dd. */
-static void segment_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t *m, uint32_t len,
+EMPC_RAMFUNC static void segment_f32(const empc_obs_f32_table_t *t, const empc_obs_mode_f32_t *m, uint32_t len,
                         const float *x, const float *u, float *out)
 {
     const uint32_t nx = m->nx;
@@ -107,7 +107,7 @@ static EMPC_INLINE void segment2_f32(const empc_obs_f32_table_t *t, const empc_o
  * not alias x or e, except xo == x with in_place when the operator allows it (op.in_place,
  * see empc_sparse_f32_t): then the last n_same x copies, each of its own row, are skipped. The
  * indices are the generator's (see empc_sparse_f32_t). */
-static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
+EMPC_RAMFUNC static uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
                                float *xo, float *tmp, int in_place)
 {
     const empc_obs_reset_f32_t *rs = &t->resets[r];
@@ -250,7 +250,7 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
 
 /* en += O_j [xc; u] + o_j on the offset channels of reset rs (only the nonzero coefficients of
  * O_j are stored; the constant is added when it is not zero) */
-static void window_offsets_f32(const empc_obs_reset_f32_t *rs, uint32_t ns, uint32_t j,
+EMPC_RAMFUNC static void window_offsets_f32(const empc_obs_reset_f32_t *rs, uint32_t ns, uint32_t j,
                                const float *xc, const float *ub, float *en)
 {
     const uint8_t *n = rs->goff_n;
@@ -390,7 +390,7 @@ static void predict_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float 
     copy_f32(xhat, src, t->modes[q].nx);
 }
 
-empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+EMPC_RAMFUNC empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 const float *y, float *xhat)
 {
     const float *xp = mem;
@@ -439,7 +439,7 @@ empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h
     return st;
 }
 
-empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+EMPC_RAMFUNC empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                  uint8_t r, float *xhat)
 {
     float *w2 = mem + t->at.w2;
@@ -476,7 +476,7 @@ empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *
  * xp = Phi xc + Gamma u_{k-d} + gamma (the one-step operator), then the reset tagged after
  * u_{k-d}; the step may have computed either (h->cached). Kept out of input() (GCC would inline
  * a static function called once) so that the common path stays short. */
-static EMPC_NOINLINE void delayed_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem)
+static EMPC_NOINLINE EMPC_RAMFUNC void delayed_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem)
 {
     const float *ub = mem + t->at.ub;
     float *e = mem + t->at.e;
@@ -509,7 +509,7 @@ static EMPC_NOINLINE void delayed_step_f32(const empc_obs_f32_table_t *t, empc_o
     }
 }
 
-empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+EMPC_RAMFUNC empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                  const float *u)
 {
     float *us = mem + t->at.w2 + t->nx_max + t->ny; /* the sanitised input (nu values) */

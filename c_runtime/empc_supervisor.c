@@ -16,7 +16,7 @@ static int empc_compare(float32_t v, uint8_t op, float32_t rhs)
     }
 }
 
-int empc_supervisor_select(const empc_supervisor_t *sup, uint8_t phase, const float32_t *s,
+EMPC_RAMFUNC int empc_supervisor_select(const empc_supervisor_t *sup, uint8_t phase, const float32_t *s,
                            uint32_t samples_in_phase)
 {
     uint8_t i, j, n_s;

@@ -33,6 +33,27 @@ enum {
     EMPC_STATUS_FALLBACK     = 1 << 6  /**< a fallback law/output was used */
 };
 
+/**
+ * @name SRAM placement of the per-sample code and tables
+ * Empty by default (code and tables stay where the toolchain puts them: flash). A target whose
+ * flash has wait states can run the sample from SRAM: compile with, e.g.,
+ *   -DEMPC_RAMFUNC='__attribute__((section(".ramfunc"),noinline))'
+ *   -DEMPC_RAMDATA='__attribute__((section(".ramdata")))'
+ * and place the output sections .ramfunc and .ramdata in SRAM in the linker script (loaded from
+ * flash by the startup code, as .data is). EMPC_RAMFUNC marks the functions of one controller
+ * sample that are out of line (controller step, observer step/reset/input and its kernels, law
+ * step with its tree walk, supervisor); EMPC_RAMDATA the tables they read (law, observer float32,
+ * controller). Never mark a function that is declared inline.
+ * @{
+ */
+#ifndef EMPC_RAMFUNC
+#define EMPC_RAMFUNC
+#endif
+#ifndef EMPC_RAMDATA
+#define EMPC_RAMDATA
+#endif
+/** @} */
+
 /** Largest magnitude of a saturated q31_t (saturation is symmetric). */
 #define EMPC_Q31_MAX ((q31_t)0x7FFFFFFF)
 

@@ -348,6 +348,52 @@ def test_cross_compiles_for_cortex_m_without_ram_globals(clib, tmp_path):
             assert text > 0
 
 
+def test_sram_placement_macros_put_the_sample_in_their_sections(tmp_path):
+    """EMPC_RAMFUNC / EMPC_RAMDATA (empc_types.h): empty by default (no such sections, .data and
+    .bss empty); defined as section attributes they move the per-sample functions of the
+    controller (its step, the float32 observer's step/reset/input and kernels, the laws'
+    steps with their tree walk, the supervisor) and the tables they read into those sections,
+    and leave the rest (init, the fixed-point observer) where it was."""
+    import shutil
+    from pathlib import Path
+
+    cc, objdump = shutil.which("arm-none-eabi-gcc"), shutil.which("arm-none-eabi-objdump")
+    if cc is None or objdump is None:
+        pytest.fail("arm-none-eabi-gcc/-objdump not found: the target build cannot be checked")
+    gen = Path(__file__).resolve().parents[1] / "generated" / "nutrunner"
+    flags = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-mcpu=cortex-m4", "-mthumb",
+             "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-O2", "-ffunction-sections", "-fdata-sections"]
+    ram = ['-DEMPC_RAMFUNC=__attribute__((section(".ramfunc"),noinline))',
+           '-DEMPC_RAMDATA=__attribute__((section(".ramdata")))']
+    where = {}   # (build, symbol) -> section
+    for tag, extra in (("flash", []), ("ram", ram)):
+        for src in sorted(gen.glob("*.c")):
+            obj = tmp_path / f"{src.stem}_{tag}.o"
+            res = subprocess.run([cc, *flags, *extra, "-I", str(gen), "-c", str(src), "-o", str(obj)],
+                                 capture_output=True, text=True)
+            assert res.returncode == 0, (tag, src.name, res.stderr)
+            hdr = subprocess.run([objdump, "-h", str(obj)], capture_output=True, text=True, check=True).stdout
+            secs = {ln.split()[1]: int(ln.split()[2], 16) for ln in hdr.splitlines() if ln.strip()[:1].isdigit()}
+            assert sum(v for k, v in secs.items() if k.startswith((".data", ".bss"))) == 0, (tag, src.name)
+            if tag == "flash":
+                assert ".ramfunc" not in secs and ".ramdata" not in secs, src.name
+            syms = subprocess.run([objdump, "-t", str(obj)], capture_output=True, text=True, check=True).stdout
+            for ln in syms.splitlines():
+                parts = ln.split()
+                if len(parts) >= 6 and parts[-3].startswith("."):
+                    where[(tag, parts[-1])] = parts[-3]
+    for f in ("nutrunner_step", "empc_ctl_step", "empc_supervisor_select", "empc_obs_step_f32",
+              "empc_obs_reset_f32", "empc_obs_input_f32", "nutrunner_obs_step_f32", "cm2_rows7", "cm_rows5",
+              "nutrunner_tightening_law_step_f32", "nutrunner_shutoff_law_step_f32"):
+        assert where[("ram", f)] == ".ramfunc" and where[("flash", f)].startswith(".text"), f
+    for f in ("empc_obs_init_f32", "empc_obs_step_q31", "nutrunner_obs_step_q31", "nutrunner_init"):
+        assert where[("ram", f)].startswith(".text"), f
+    for d in ("nutrunner_obs_f32_table", "nutrunner_obs_m1_M_f32", "nutrunner_obs_m1_CD_f32",
+              "nutrunner_ctl", "nutrunner_tightening_law_f32_plane", "nutrunner_tightening_law_node_jump"):
+        assert where[("ram", d)] == ".ramdata" and where[("flash", d)].startswith(".rodata"), d
+    assert where[("ram", "nutrunner_obs_m1_step_coef")].startswith(".rodata")   # fixed point: flash
+
+
 @pytest.mark.parametrize("variant", ["q31", "f32"])
 def test_resets_close_together_and_irregular_calls_match_the_models(design, clib, variant):
     """Several reset tags inside one delay window (one run per untagged stretch), a step

@@ -190,8 +190,9 @@ static inline void copy_f32(float *dst, const float *src, uint32_t n)
 /* rows 0 .. K-1 of a block (M, c, out already offset to the block's first row; ld = the
  * operator's row count, the column stride); c may be NULL, b is not read when nb = 0 */
 #define EMPC_CM_KERNEL(NAME, K)                                                             \
-    static EMPC_NOINLINE void NAME(const float *M, uint32_t ld, const float *a, uint32_t na, \
-                                   const float *b, uint32_t nb, const float *c, float *out) \
+    static EMPC_NOINLINE EMPC_RAMFUNC void NAME(const float *M, uint32_t ld, const float *a,   \
+                                                uint32_t na, const float *b, uint32_t nb,   \
+                                                const float *c, float *out)                 \
     {                                                                                       \
         uint32_t o = ld; /* offset of the column: a pointer never steps past the table */  \
         const float a0_ = *a++;                                                             \
@@ -250,7 +251,7 @@ static EMPC_INLINE void cm_rows(uint32_t n, const float *M, uint32_t ld, const f
 }
 
 /* rows in blocks of 8 and the rest (n > 8) */
-static EMPC_NOINLINE void cm_blocks(uint32_t n, const float *M, const float *a, uint32_t na,
+static EMPC_NOINLINE EMPC_RAMFUNC void cm_blocks(uint32_t n, const float *M, const float *a, uint32_t na,
                                     const float *b, uint32_t nb, const float *c, float *out)
 {
     uint32_t i = 0u;
@@ -307,8 +308,8 @@ typedef struct {
 
 /* rows 0 .. K-1 of both operators (pointers of the job offset by i) */
 #define EMPC_CM2_KERNEL(NAME, K)                                                            \
-    static EMPC_NOINLINE void NAME(const cm2_job_t *jb, uint32_t i, uint32_t ld, const float *a,          \
-                     uint32_t na, const float *b)                                           \
+    static EMPC_NOINLINE EMPC_RAMFUNC void NAME(const cm2_job_t *jb, uint32_t i, uint32_t ld,  \
+                                                const float *a, uint32_t na, const float *b) \
     {                                                                                       \
         const float *M = jb->A + i;                                                         \
         const float *B = jb->B + i;                                                         \

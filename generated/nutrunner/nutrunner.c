@@ -10,12 +10,12 @@
 #include "nutrunner_release_law.h"
 
 /* ---- supervisor ------------------------------------------------------------------------ */
-static const empc_switch_t nutrunner_switches[3] = {
+static const empc_switch_t nutrunner_switches[3] EMPC_RAMDATA = {
     { 0u, 1u, 0u, 1u }, /* snug */
     { 1u, 2u, 1u, 3u }, /* stop */
     { 2u, 3u, 4u, 5u } /* at_rest */
 };
-static const empc_condition_t nutrunner_conditions[9] = {
+static const empc_condition_t nutrunner_conditions[9] EMPC_RAMDATA = {
     { 0u, 0u, 3u, 1u, 0u, 6.28318548f }, /* theta >= theta_snug */
     { 0u, 1u, 4u, 1u, 1u, 0.5f }, /* theta_dot <= 0.5 */
     { 0u, 0u, 3u, 1u, 2u, 0.5f }, /* theta >= 0.5 */
@@ -26,45 +26,45 @@ static const empc_condition_t nutrunner_conditions[9] = {
     { 0u, 0u, 3u, 1u, 6u, -0.00300000003f }, /* psi >= -0.003 */
     { 1u, 0u, 0u, 0u, 0u, 80.0f } /* time_in_phase >= 0.02 */
 };
-static const float32_t nutrunner_weights[7] = {
+static const float32_t nutrunner_weights[7] EMPC_RAMDATA = {
     1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f, 1.0f
 };
-static const uint8_t nutrunner_n_signal[4] = { 8u, 8u, 6u, 6u };
-static const empc_supervisor_t nutrunner_sup = {
+static const uint8_t nutrunner_n_signal[4] EMPC_RAMDATA = { 8u, 8u, 6u, 6u };
+static const empc_supervisor_t nutrunner_sup EMPC_RAMDATA = {
     3u, nutrunner_switches, nutrunner_conditions, nutrunner_weights, nutrunner_n_signal
 };
-static const uint8_t nutrunner_switch_target[3] = { 1u, 2u, 3u };
+static const uint8_t nutrunner_switch_target[3] EMPC_RAMDATA = { 1u, 2u, 3u };
 
 /* ---- phases ---------------------------------------------------------------------------- */
-static const uint8_t nutrunner_nx[4] = { 7u, 7u, 5u, 5u };
-static const uint8_t nutrunner_n_ref[4] = { 0u, 1u, 0u, 0u };
-static const float32_t nutrunner_ref_0[1] = { 0.0f };
-static const float32_t nutrunner_ref_1[1] = { 50.0f };
-static const float32_t nutrunner_ref_2[1] = { 0.0f };
-static const float32_t nutrunner_ref_3[1] = { 0.0f };
-static const float32_t *const nutrunner_ref[4] = { nutrunner_ref_0, nutrunner_ref_1, nutrunner_ref_2, nutrunner_ref_3 };
-static const empc_ctl_law_fn nutrunner_law[4] = { nutrunner_rundown_law_step_f32, nutrunner_tightening_law_step_f32, nutrunner_shutoff_law_step_f32, nutrunner_release_law_step_f32 };
-static const float32_t nutrunner_u_safe[1] = { 0.0f };
+static const uint8_t nutrunner_nx[4] EMPC_RAMDATA = { 7u, 7u, 5u, 5u };
+static const uint8_t nutrunner_n_ref[4] EMPC_RAMDATA = { 0u, 1u, 0u, 0u };
+static const float32_t nutrunner_ref_0[1] EMPC_RAMDATA = { 0.0f };
+static const float32_t nutrunner_ref_1[1] EMPC_RAMDATA = { 50.0f };
+static const float32_t nutrunner_ref_2[1] EMPC_RAMDATA = { 0.0f };
+static const float32_t nutrunner_ref_3[1] EMPC_RAMDATA = { 0.0f };
+static const float32_t *const nutrunner_ref[4] EMPC_RAMDATA = { nutrunner_ref_0, nutrunner_ref_1, nutrunner_ref_2, nutrunner_ref_3 };
+static const empc_ctl_law_fn nutrunner_law[4] EMPC_RAMDATA = { nutrunner_rundown_law_step_f32, nutrunner_tightening_law_step_f32, nutrunner_shutoff_law_step_f32, nutrunner_release_law_step_f32 };
+static const float32_t nutrunner_u_safe[1] EMPC_RAMDATA = { 0.0f };
 
 /* ---- observer binding (float32 variant) ------------------------------------------------ */
 static empc_status_t nutrunner_obs_init(void *o, uint8_t mode)
 {
     return nutrunner_obs_init_f32((nutrunner_obs_f32_state_t *)o, mode);
 }
-static empc_status_t nutrunner_obs_step(void *o, const float32_t *y, float32_t *x)
+EMPC_RAMFUNC static empc_status_t nutrunner_obs_step(void *o, const float32_t *y, float32_t *x)
 {
     return nutrunner_obs_step_f32((nutrunner_obs_f32_state_t *)o, y, x);
 }
-static empc_status_t nutrunner_obs_reset(void *o, uint8_t r, float32_t *x)
+EMPC_RAMFUNC static empc_status_t nutrunner_obs_reset(void *o, uint8_t r, float32_t *x)
 {
     return nutrunner_obs_reset_f32((nutrunner_obs_f32_state_t *)o, r, x);
 }
-static empc_status_t nutrunner_obs_input(void *o, const float32_t *u)
+EMPC_RAMFUNC static empc_status_t nutrunner_obs_input(void *o, const float32_t *u)
 {
     return nutrunner_obs_input_f32((nutrunner_obs_f32_state_t *)o, u);
 }
 
-static const empc_ctl_t nutrunner_ctl = {
+static const empc_ctl_t nutrunner_ctl EMPC_RAMDATA = {
     4u, 1u, 0u, nutrunner_nx, nutrunner_n_ref, nutrunner_ref, nutrunner_law,
     &nutrunner_sup, nutrunner_switch_target, nutrunner_u_safe,
     { nutrunner_obs_init, nutrunner_obs_step, nutrunner_obs_reset, nutrunner_obs_input }
@@ -78,7 +78,7 @@ empc_status_t nutrunner_init(nutrunner_state_t *s)
     return empc_ctl_init(&nutrunner_ctl, &s->ctl, &s->obs);
 }
 
-empc_status_t nutrunner_step(nutrunner_state_t *s, const nutrunner_meas_t *y, nutrunner_out_t *u)
+EMPC_RAMFUNC empc_status_t nutrunner_step(nutrunner_state_t *s, const nutrunner_meas_t *y, nutrunner_out_t *u)
 {
     empc_status_t st;
     if (s == 0 || y == 0 || u == 0) {

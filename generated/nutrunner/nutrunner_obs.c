@@ -588,8 +588,10 @@ static const empc_obs_q31_table_t nutrunner_obs_q31_table = {
     nutrunner_obs_q31_modes, nutrunner_obs_q31_resets
 };
 
-/* ---------------------------------------------------------------- float32 tables */
-static const float32_t nutrunner_obs_m0_M_f32[266] = {
+/* ---------------------------------------------------------------- float32 tables
+ * (EMPC_RAMDATA, empc_types.h: the controller runs the float32 observer, so only these are
+ * marked for SRAM; the fixed-point ones stay in flash) */
+static const float32_t nutrunner_obs_m0_M_f32[266] EMPC_RAMDATA = {
     0.207879573f, 8.20037312e-05f, 0.523548424f, 1.47095432e-06f, 0.00946596265f, 4.30789883e-11f,
     3.06472089e-07f, 0.0f, 0.99995935f, -0.191687495f, 0.00107510027f, 4.19785643f,
     3.32288508e-08f, 0.000156626018f, 0.0f, 0.000249310338f, 0.995025992f, 4.48997798e-06f,
@@ -636,7 +638,7 @@ static const float32_t nutrunner_obs_m0_M_f32[266] = {
     6.29004433e-07f, 0.792120397f, 4.79419396e-05f, 0.515244663f, 8.5378872e-07f, 0.00924227852f,
     2.39139819e-11f, 2.70673354e-07f
 };
-static const float32_t nutrunner_obs_m0_CD_f32[35] = {
+static const float32_t nutrunner_obs_m0_CD_f32[35] EMPC_RAMDATA = {
     1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
     0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
     0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
@@ -644,7 +646,7 @@ static const float32_t nutrunner_obs_m0_CD_f32[35] = {
     0.0f, 0.0f, 0.0f, -739.0f, -3743.31689f, 0.0f,
     0.0f, 0.0f, -3.0f, -30.0123768f, 0.0f
 };
-static const float32_t nutrunner_obs_m0_L_f32[35] = {
+static const float32_t nutrunner_obs_m0_L_f32[35] EMPC_RAMDATA = {
     4.18066276e-10f, 6.53687513e-15f, 5.20154683e-11f, 1.30834985e-16f, 9.59912596e-13f, -1.14534025e-17f,
     -1.17533326e-14f, 3.25096677e-12f, 4.15022851e-06f, 0.0113449125f, 9.25274222e-08f, 0.000121451892f,
     1.45403556e-08f, 5.72325443e-05f, -4.78852289e-14f, 7.96841391e-07f, 0.00594009832f, -4.80216986e-05f,
@@ -652,7 +654,7 @@ static const float32_t nutrunner_obs_m0_L_f32[35] = {
     7.85667908e-06f, 0.0165449418f, -7.87903264e-06f, -0.0260225311f, 3.17915507e-08f, 0.394575f,
     322.948639f, 0.0061117732f, 4.96047497f, 0.00069595332f, 0.794879794f
 };
-static const float32_t nutrunner_obs_m1_M_f32[266] = {
+static const float32_t nutrunner_obs_m1_M_f32[266] EMPC_RAMDATA = {
     0.207879573f, 8.20005516e-05f, 0.523500204f, 1.46827983e-06f, 0.00943673961f, 4.56770351e-11f,
     3.45886463e-07f, 0.0f, 0.999955356f, -0.239768967f, 0.0010724297f, 4.17634821f,
     3.64779531e-08f, 0.000195905362f, 0.0f, 0.000249293982f, 0.994827092f, 4.47893126e-06f,
@@ -699,7 +701,7 @@ static const float32_t nutrunner_obs_m1_M_f32[266] = {
     8.2418012e-07f, 0.792120397f, 4.79409064e-05f, 0.515224695f, 8.52682945e-07f, 0.00922547467f,
     2.47564608e-11f, 2.86997334e-07f
 };
-static const float32_t nutrunner_obs_m1_CD_f32[35] = {
+static const float32_t nutrunner_obs_m1_CD_f32[35] EMPC_RAMDATA = {
     1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
     0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
     0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
@@ -707,7 +709,7 @@ static const float32_t nutrunner_obs_m1_CD_f32[35] = {
     0.0f, 0.0f, 0.0f, -739.0f, -3743.31689f, 0.0f,
     0.0f, 0.0f, -3.0f, -30.0123768f, 0.0f
 };
-static const float32_t nutrunner_obs_m1_L_f32[35] = {
+static const float32_t nutrunner_obs_m1_L_f32[35] EMPC_RAMDATA = {
     4.18066276e-10f, 6.31099177e-15f, 5.1447329e-11f, 1.69102462e-15f, 9.54016813e-13f, -1.67139538e-15f,
     1.67832516e-15f, 3.21545806e-12f, 4.58777504e-06f, 0.0124589996f, -3.04057585e-06f, 7.46334626e-05f,
     3.33901653e-06f, 7.82366042e-05f, 5.88951969e-14f, -3.6322416e-07f, 0.0062066908f, -2.92898221e-05f,
@@ -715,7 +717,7 @@ static const float32_t nutrunner_obs_m1_L_f32[35] = {
     6.38539495e-06f, 0.0163902175f, -6.39562677e-06f, -0.0259244516f, 3.06929842e-08f, 0.408366054f,
     356.996216f, -0.0895316079f, 5.23096466f, 0.102411404f, 0.0103495494f
 };
-static const float32_t nutrunner_obs_m2_M_f32[150] = {
+static const float32_t nutrunner_obs_m2_M_f32[150] EMPC_RAMDATA = {
     0.207879573f, 7.9552432e-05f, 0.497096688f, 2.04557637e-09f, 2.19160993e-05f, 0.0f,
     0.997531414f, -19.4466114f, 2.01668217e-06f, 0.0158876274f, 0.0f, 0.000239265457f,
     0.914599359f, 8.34452063e-09f, 6.63740648e-05f, 0.0f, 0.135768846f, 1069.51599f,
@@ -742,21 +744,21 @@ static const float32_t nutrunner_obs_m2_M_f32[150] = {
     3.37887442e-08f, 0.000127229287f, 0.164665654f, 0.000229420082f, 0.850062191f, 9.9470725e-09f,
     6.40385842e-05f, 0.792120397f, 4.69183724e-05f, 0.499842703f, 8.60060523e-10f, 1.28527354e-05f
 };
-static const float32_t nutrunner_obs_m2_CD_f32[25] = {
+static const float32_t nutrunner_obs_m2_CD_f32[25] EMPC_RAMDATA = {
     1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
     0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
     0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
     -3743.31689f, 0.0f, 0.0f, 0.0f, -3.0f, -30.0123768f,
     0.0f
 };
-static const float32_t nutrunner_obs_m2_L_f32[25] = {
+static const float32_t nutrunner_obs_m2_L_f32[25] EMPC_RAMDATA = {
     4.18066276e-10f, 4.80028945e-15f, 4.42149234e-11f, -4.5936582e-16f, 5.64271449e-13f, 2.76343271e-12f,
     8.35637456e-06f, 0.0292648748f, 1.33520678e-06f, 0.000495486718f, 7.01799122e-12f, -2.01279681e-06f,
     -0.0764632821f, -5.62467585e-06f, -0.139990181f, -1.84815759e-13f, -1.33706828e-06f, -0.0114106918f,
     -5.37199185e-07f, -0.0140868314f, 2.33458088e-08f, 0.486843079f, 650.248474f, 0.0339548029f,
     6.16105032f
 };
-static const float32_t nutrunner_obs_m3_M_f32[150] = {
+static const float32_t nutrunner_obs_m3_M_f32[150] EMPC_RAMDATA = {
     0.207879573f, 7.9552432e-05f, 0.497096688f, 2.04557637e-09f, 2.19160993e-05f, 0.0f,
     0.997531414f, -19.4466114f, 2.01668217e-06f, 0.0158876274f, 0.0f, 0.000239265457f,
     0.914599359f, 8.34452063e-09f, 6.63740648e-05f, 0.0f, 0.135768846f, 1069.51599f,
@@ -783,35 +785,35 @@ static const float32_t nutrunner_obs_m3_M_f32[150] = {
     3.37887442e-08f, 0.000127229287f, 0.164665654f, 0.000229420082f, 0.850062191f, 9.9470725e-09f,
     6.40385842e-05f, 0.792120397f, 4.69183724e-05f, 0.499842703f, 8.60060523e-10f, 1.28527354e-05f
 };
-static const float32_t nutrunner_obs_m3_CD_f32[25] = {
+static const float32_t nutrunner_obs_m3_CD_f32[25] EMPC_RAMDATA = {
     1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
     0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
     0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
     -3743.31689f, 0.0f, 0.0f, 0.0f, -3.0f, -30.0123768f,
     0.0f
 };
-static const float32_t nutrunner_obs_m3_L_f32[25] = {
+static const float32_t nutrunner_obs_m3_L_f32[25] EMPC_RAMDATA = {
     4.18066276e-10f, 4.80028945e-15f, 4.42149234e-11f, -4.5936582e-16f, 5.64271449e-13f, 2.76343271e-12f,
     8.35637456e-06f, 0.0292648748f, 1.33520678e-06f, 0.000495486718f, 7.01799122e-12f, -2.01279681e-06f,
     -0.0764632821f, -5.62467585e-06f, -0.139990181f, -1.84815759e-13f, -1.33706828e-06f, -0.0114106918f,
     -5.37199185e-07f, -0.0140868314f, 2.33458088e-08f, 0.486843079f, 650.248474f, 0.0339548029f,
     6.16105032f
 };
-static const uint8_t nutrunner_obs_r0_f32_copy[10] = {
+static const uint8_t nutrunner_obs_r0_f32_copy[10] EMPC_RAMDATA = {
     0u, 0u, 2u, 2u, 4u, 4u,
     5u, 5u, 6u, 6u
 };
-static const uint8_t nutrunner_obs_r0_f32_row[12] = {
+static const uint8_t nutrunner_obs_r0_f32_row[12] EMPC_RAMDATA = {
     11u, 0u, 0u, 1u, 1u, 1u,
     0u, 1u, 3u, 1u, 0u, 1u
 };
-static const uint8_t nutrunner_obs_r0_f32_col[2] = {
+static const uint8_t nutrunner_obs_r0_f32_col[2] EMPC_RAMDATA = {
     1u, 3u
 };
-static const float32_t nutrunner_obs_r0_f32_v[5] = {
+static const float32_t nutrunner_obs_r0_f32_v[5] EMPC_RAMDATA = {
     345.575195f, 1.0f, -345.575195f, 1.0f, -6.28318548f
 };
-static const float32_t nutrunner_obs_r0_Q_f32[56] = {
+static const float32_t nutrunner_obs_r0_Q_f32[56] EMPC_RAMDATA = {
     0.207879573f, 8.20037312e-05f, 0.523548424f, 1.47095432e-06f, 0.00946596265f, 4.30789883e-11f,
     3.06472089e-07f, 0.0f, 0.99995935f, -0.191687495f, 0.00107510027f, 4.19785643f,
     3.32288508e-08f, 0.000156626018f, 0.0f, 0.000249310338f, 0.995025992f, 4.48997798e-06f,
@@ -823,11 +825,11 @@ static const float32_t nutrunner_obs_r0_Q_f32[56] = {
     0.996177614f, 0.792120397f, 4.79419396e-05f, 0.515244663f, 8.5378872e-07f, 0.00924227852f,
     2.39139819e-11f, 2.70673354e-07f
 };
-static const float32_t nutrunner_obs_r0_q_f32[7] = {
+static const float32_t nutrunner_obs_r0_q_f32[7] EMPC_RAMDATA = {
     0.0f, -345.575195f, 0.0f, -6.28318548f, 0.0f, 0.0f,
     0.0f
 };
-static const float32_t nutrunner_obs_r0_G_f32[308] = {
+static const float32_t nutrunner_obs_r0_G_f32[308] EMPC_RAMDATA = {
     0.00186744274f, 0.000552787387f, 0.650213122f, 9.9259023e-06f, 0.0116138766f, 8.05488287e-10f,
     2.01431749e-06f, 0.0f, 0.999548793f, -1.02559423f, 0.00391007029f, 3.40602088f,
     3.68738029e-07f, 0.000838279666f, 0.0f, 0.000989729306f, 0.978856266f, 1.77627826e-05f,
@@ -881,40 +883,40 @@ static const float32_t nutrunner_obs_r0_G_f32[308] = {
     6.29004433e-07f, 0.792120397f, 4.79419396e-05f, 0.515244663f, 8.5378872e-07f, 0.00924227852f,
     2.39139819e-11f, 2.70673354e-07f
 };
-static const float32_t nutrunner_obs_r0_g_f32[28] = {
+static const float32_t nutrunner_obs_r0_g_f32[28] EMPC_RAMDATA = {
     0.0f, -344.943573f, 1680.09729f, -6.18628883f, 134.262268f, -0.00051612407f,
     -1.37311971f, 0.0f, -345.29422f, 1124.14917f, -6.21942711f, 130.897736f,
     -0.000229573023f, -0.918582141f, 0.0f, -345.505188f, 562.839111f, -6.25176573f,
     127.871262f, -5.71841665e-05f, -0.459830403f, 0.0f, -345.575195f, 0.0f,
     -6.28318548f, 0.0f, 0.0f, 0.0f
 };
-static const uint8_t nutrunner_obs_r0_goff_ch[1] = {
+static const uint8_t nutrunner_obs_r0_goff_ch[1] EMPC_RAMDATA = {
     4u
 };
-static const uint8_t nutrunner_obs_r0_goff_n[4] = {
+static const uint8_t nutrunner_obs_r0_goff_n[4] EMPC_RAMDATA = {
     0u, 0u, 0u, 0u
 };
-static const uint8_t nutrunner_obs_r0_goff_col[1] = {
+static const uint8_t nutrunner_obs_r0_goff_col[1] EMPC_RAMDATA = {
     0
 };
-static const float32_t nutrunner_obs_r0_goff_f32[4] = {
+static const float32_t nutrunner_obs_r0_goff_f32[4] EMPC_RAMDATA = {
     345.575195f, 345.575195f, 345.575195f, 345.575195f
 };
-static const uint8_t nutrunner_obs_r1_f32_copy[8] = {
+static const uint8_t nutrunner_obs_r1_f32_copy[8] EMPC_RAMDATA = {
     3u, 5u, 4u, 6u, 0u, 0u,
     2u, 2u
 };
-static const uint8_t nutrunner_obs_r1_f32_row[8] = {
+static const uint8_t nutrunner_obs_r1_f32_row[8] EMPC_RAMDATA = {
     9u, 1u, 0u, 0u, 1u, 2u,
     0u, 0u
 };
-static const uint8_t nutrunner_obs_r1_f32_col[3] = {
+static const uint8_t nutrunner_obs_r1_f32_col[3] EMPC_RAMDATA = {
     3u, 1u, 3u
 };
-static const float32_t nutrunner_obs_r1_f32_v[3] = {
+static const float32_t nutrunner_obs_r1_f32_v[3] EMPC_RAMDATA = {
     55.0f, 1.0f, -55.0f
 };
-static const float32_t nutrunner_obs_r1_Q_f32[40] = {
+static const float32_t nutrunner_obs_r1_Q_f32[40] EMPC_RAMDATA = {
     0.207879573f, 1.24515986e-06f, 0.523500204f, 4.56770351e-11f, 3.45886463e-07f, 0.0f,
     0.940971732f, -0.239768967f, 3.64779531e-08f, 0.000195905362f, 0.0f, 2.95274299e-06f,
     0.994827092f, 1.5189211e-10f, 8.29232079e-07f, 0.0f, -51.4895515f, -76.3913345f,
@@ -923,7 +925,7 @@ static const float32_t nutrunner_obs_r1_Q_f32[40] = {
     0.0f, 0.013561517f, 0.0558349602f, 0.000249518256f, 0.996168673f, 0.792120397f,
     1.04334424e-06f, 0.515224695f, 2.47564608e-11f, 2.86997334e-07f
 };
-static const float32_t nutrunner_obs_r1_G_f32[220] = {
+static const float32_t nutrunner_obs_r1_G_f32[220] EMPC_RAMDATA = {
     0.00186744274f, 0.000417380652f, 0.503496885f, 4.54628797e-08f, 0.000121922778f, 0.0f,
     0.921167016f, -50.1044006f, 1.62198176e-05f, 0.0409508273f, 0.0f, 0.000655100972f,
     0.748759508f, 7.37637507e-08f, 0.000191829153f, 0.0f, -50.4641571f, 2675.27783f,
@@ -962,13 +964,13 @@ static const float32_t nutrunner_obs_r1_G_f32[220] = {
     0.164665654f, 2.92673099e-06f, 0.927434087f, 1.62342834e-10f, 8.2418012e-07f, 0.792120397f,
     1.04334424e-06f, 0.515224695f, 2.47564608e-11f, 2.86997334e-07f
 };
-static const uint8_t nutrunner_obs_r1_goff_ch[1] = {
+static const uint8_t nutrunner_obs_r1_goff_ch[1] EMPC_RAMDATA = {
     4u
 };
-static const uint8_t nutrunner_obs_r1_goff_n[4] = {
+static const uint8_t nutrunner_obs_r1_goff_n[4] EMPC_RAMDATA = {
     8u, 9u, 10u, 11u
 };
-static const uint8_t nutrunner_obs_r1_goff_col[38] = {
+static const uint8_t nutrunner_obs_r1_goff_col[38] EMPC_RAMDATA = {
     0u, 1u, 2u, 3u, 4u, 5u,
     6u, 7u, 0u, 1u, 2u, 3u,
     4u, 5u, 6u, 7u, 8u, 0u,
@@ -977,7 +979,7 @@ static const uint8_t nutrunner_obs_r1_goff_col[38] = {
     3u, 4u, 5u, 6u, 7u, 8u,
     9u, 10u
 };
-static const float32_t nutrunner_obs_r1_goff_f32[42] = {
+static const float32_t nutrunner_obs_r1_goff_f32[42] EMPC_RAMDATA = {
     8.07553952e-05f, 0.0589836352f, 0.000246341224f, 51.4808693f, 9.32769908e-05f, -3.2439568f,
     -0.0135512892f, 4.68975632e-05f, 0.0f, 0.00022704748f, 0.114518337f, 0.000492013234f,
     48.143383f, 9.54846837e-05f, -6.29793406f, -0.0270707905f, 0.000238470209f, 4.68975632e-05f,
@@ -986,27 +988,27 @@ static const float32_t nutrunner_obs_r1_goff_f32[42] = {
     0.000545763818f, 0.214893937f, 0.000976291485f, 42.0348625f, 0.000100618818f, -11.8168755f,
     -0.0537356846f, 0.000731654698f, 0.000480760413f, 0.000238470209f, 4.68975632e-05f, 0.0f
 };
-static const uint8_t nutrunner_obs_r2_f32_copy[10] = {
+static const uint8_t nutrunner_obs_r2_f32_copy[10] EMPC_RAMDATA = {
     0u, 0u, 1u, 1u, 2u, 2u,
     3u, 3u, 4u, 4u
 };
-static const uint8_t nutrunner_obs_r2_f32_row[1] = {
+static const uint8_t nutrunner_obs_r2_f32_row[1] EMPC_RAMDATA = {
     0
 };
-static const uint8_t nutrunner_obs_r2_f32_col[1] = {
+static const uint8_t nutrunner_obs_r2_f32_col[1] EMPC_RAMDATA = {
     0
 };
-static const float32_t nutrunner_obs_r2_f32_v[1] = {
+static const float32_t nutrunner_obs_r2_f32_v[1] EMPC_RAMDATA = {
     0
 };
-static const float32_t nutrunner_obs_r2_Q_f32[30] = {
+static const float32_t nutrunner_obs_r2_Q_f32[30] EMPC_RAMDATA = {
     0.207879573f, 7.9552432e-05f, 0.497096688f, 2.04557637e-09f, 2.19160993e-05f, 0.0f,
     0.997531414f, -19.4466114f, 2.01668217e-06f, 0.0158876274f, 0.0f, 0.000239265457f,
     0.914599359f, 8.34452063e-09f, 6.63740648e-05f, 0.0f, 0.135768846f, 1069.51599f,
     0.999886453f, -0.894965589f, 0.0f, 0.000561864406f, 4.46918678f, 0.000249067583f,
     0.992563069f, 0.792120397f, 4.69183724e-05f, 0.499842703f, 8.60060523e-10f, 1.28527354e-05f
 };
-static const float32_t nutrunner_obs_r2_G_f32[180] = {
+static const float32_t nutrunner_obs_r2_G_f32[180] EMPC_RAMDATA = {
     0.00186744274f, 0.000476851506f, 0.479750037f, 6.28598187e-08f, 0.000141345357f, 0.0f,
     0.964033425f, -67.355751f, 2.93935609e-05f, 0.0550614633f, 0.0f, 0.000834215141f,
     0.676696479f, 1.28713268e-07f, 0.000250772544f, 0.0f, 1.97791171f, 3703.83057f,
@@ -1039,7 +1041,7 @@ static const float32_t nutrunner_obs_r2_G_f32[180] = {
     6.40385842e-05f, 0.792120397f, 4.69183724e-05f, 0.499842703f, 8.60060523e-10f, 1.28527354e-05f
 };
 
-static const empc_obs_mode_f32_t nutrunner_obs_f32_modes[4] = {
+static const empc_obs_mode_f32_t nutrunner_obs_f32_modes[4] EMPC_RAMDATA = {
     { /* rundown */
         7u, nutrunner_obs_m0_M_f32, 0, nutrunner_obs_m0_CD_f32, 0u, nutrunner_obs_m0_L_f32
     },
@@ -1054,7 +1056,7 @@ static const empc_obs_mode_f32_t nutrunner_obs_f32_modes[4] = {
     }
 };
 
-static const empc_obs_reset_f32_t nutrunner_obs_f32_resets[3] = {
+static const empc_obs_reset_f32_t nutrunner_obs_f32_resets[3] EMPC_RAMDATA = {
     { /* snug */
         0u, 1u,
         { 7u, 5u, 0u, 3u, 1u, 5u, 1u, nutrunner_obs_r0_f32_copy, nutrunner_obs_r0_f32_row, nutrunner_obs_r0_f32_col, nutrunner_obs_r0_f32_v },
@@ -1072,7 +1074,7 @@ static const empc_obs_reset_f32_t nutrunner_obs_f32_resets[3] = {
     }
 };
 
-static const empc_obs_f32_table_t nutrunner_obs_f32_table = {
+static const empc_obs_f32_table_t nutrunner_obs_f32_table EMPC_RAMDATA = {
     5u, 1u, 4u, 7u, 4u, 3u, 65u,
     { 14u, 18u, 23u, 28u, 40u, 53u },
     nutrunner_obs_y_lo, nutrunner_obs_y_hi,
@@ -1133,17 +1135,17 @@ empc_status_t nutrunner_obs_set_f32(nutrunner_obs_f32_state_t *s, const float *x
     return empc_obs_set_f32(&nutrunner_obs_f32_table, &s->hdr, s->mem, x, e);
 }
 
-empc_status_t nutrunner_obs_step_f32(nutrunner_obs_f32_state_t *s, const float *y, float *xhat)
+EMPC_RAMFUNC empc_status_t nutrunner_obs_step_f32(nutrunner_obs_f32_state_t *s, const float *y, float *xhat)
 {
     return empc_obs_step_f32(&nutrunner_obs_f32_table, &s->hdr, s->mem, y, xhat);
 }
 
-empc_status_t nutrunner_obs_reset_f32(nutrunner_obs_f32_state_t *s, uint8_t reset, float *xhat)
+EMPC_RAMFUNC empc_status_t nutrunner_obs_reset_f32(nutrunner_obs_f32_state_t *s, uint8_t reset, float *xhat)
 {
     return empc_obs_reset_f32(&nutrunner_obs_f32_table, &s->hdr, s->mem, reset, xhat);
 }
 
-empc_status_t nutrunner_obs_input_f32(nutrunner_obs_f32_state_t *s, const float *u)
+EMPC_RAMFUNC empc_status_t nutrunner_obs_input_f32(nutrunner_obs_f32_state_t *s, const float *u)
 {
     return empc_obs_input_f32(&nutrunner_obs_f32_table, &s->hdr, s->mem, u);
 }

@@ -5,44 +5,44 @@
  */
 #include "nutrunner_release_law.h"
 
-static const uint16_t nutrunner_release_law_node_index[1] = {
+static const uint16_t nutrunner_release_law_node_index[1] EMPC_RAMDATA = {
     0u
 };
 
-static const uint16_t nutrunner_release_law_node_jump[1] = {
+static const uint16_t nutrunner_release_law_node_jump[1] EMPC_RAMDATA = {
     0u
 };
 
-static const float32_t nutrunner_release_law_f32_theta_min[6] = {
+static const float32_t nutrunner_release_law_f32_theta_min[6] EMPC_RAMDATA = {
     -80.0f, -20.0f, -3000.0f, -0.150000006f, -6.0f, -80.0f
 };
 
-static const float32_t nutrunner_release_law_f32_theta_max[6] = {
+static const float32_t nutrunner_release_law_f32_theta_max[6] EMPC_RAMDATA = {
     80.0f, 20.0f, 3000.0f, 0.150000006f, 6.0f, 80.0f
 };
 
-static const float32_t nutrunner_release_law_f32_u_min[1] = {
+static const float32_t nutrunner_release_law_f32_u_min[1] EMPC_RAMDATA = {
     -80.0f
 };
 
-static const float32_t nutrunner_release_law_f32_u_max[1] = {
+static const float32_t nutrunner_release_law_f32_u_max[1] EMPC_RAMDATA = {
     80.0f
 };
 
-static const float32_t nutrunner_release_law_f32_u_safe[1] = {
+static const float32_t nutrunner_release_law_f32_u_safe[1] EMPC_RAMDATA = {
     0.0f
 };
 
-static const float32_t nutrunner_release_law_f32_law[7] = {
+static const float32_t nutrunner_release_law_f32_law[7] EMPC_RAMDATA = {
     -0.0f, -0.0f, -0.0f, -0.0f, -0.0f, 0.990099013f,
     0.0f
 };
 
-static const float32_t nutrunner_release_law_f32_law_center[6] = {
+static const float32_t nutrunner_release_law_f32_law_center[6] EMPC_RAMDATA = {
     0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f
 };
 
-static const empc_law_f32_t nutrunner_release_law_f32 = {
+static const empc_law_f32_t nutrunner_release_law_f32 EMPC_RAMDATA = {
     6u, 1u, 1u, 0u, 1u, 0u,
     nutrunner_release_law_f32_theta_min,
     nutrunner_release_law_f32_theta_max,
@@ -57,7 +57,7 @@ static const empc_law_f32_t nutrunner_release_law_f32 = {
     nutrunner_release_law_node_jump
 };
 
-empc_status_t nutrunner_release_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
+EMPC_RAMFUNC empc_status_t nutrunner_release_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
 {
     float32_t theta_c[NUTRUNNER_RELEASE_LAW_N_PARAM];
     /* the node arrays were checked by the generator: the walk skips the index tests */

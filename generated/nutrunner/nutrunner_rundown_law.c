@@ -5,37 +5,37 @@
  */
 #include "nutrunner_rundown_law.h"
 
-static const uint16_t nutrunner_rundown_law_node_index[1] = {
+static const uint16_t nutrunner_rundown_law_node_index[1] EMPC_RAMDATA = {
     0u
 };
 
-static const uint16_t nutrunner_rundown_law_node_jump[1] = {
+static const uint16_t nutrunner_rundown_law_node_jump[1] EMPC_RAMDATA = {
     0u
 };
 
-static const float32_t nutrunner_rundown_law_f32_theta_min[8] = {
+static const float32_t nutrunner_rundown_law_f32_theta_min[8] EMPC_RAMDATA = {
     -80.0f, -11.0f, -500.0f, -0.100000001f, -20.0f, -0.100000001f,
     -5.0f, -80.0f
 };
 
-static const float32_t nutrunner_rundown_law_f32_theta_max[8] = {
+static const float32_t nutrunner_rundown_law_f32_theta_max[8] EMPC_RAMDATA = {
     80.0f, 362.075195f, 6500.0f, 6.38318539f, 120.0f, 0.100000001f,
     5.0f, 80.0f
 };
 
-static const float32_t nutrunner_rundown_law_f32_u_min[1] = {
+static const float32_t nutrunner_rundown_law_f32_u_min[1] EMPC_RAMDATA = {
     -80.0f
 };
 
-static const float32_t nutrunner_rundown_law_f32_u_max[1] = {
+static const float32_t nutrunner_rundown_law_f32_u_max[1] EMPC_RAMDATA = {
     80.0f
 };
 
-static const float32_t nutrunner_rundown_law_f32_u_safe[1] = {
+static const float32_t nutrunner_rundown_law_f32_u_safe[1] EMPC_RAMDATA = {
     0.0f
 };
 
-static const float32_t nutrunner_rundown_law_f32_feas[45] = {
+static const float32_t nutrunner_rundown_law_f32_feas[45] EMPC_RAMDATA = {
     0.000150306965f, -5.50320874e-05f, 0.000285664748f, 0.00302676484f, 8.63270361e-06f, 0.0030265376f,
     1.28888832e-05f, 4.19062179e-21f, 1.73439133f, -0.0f, 0.00386159704f, 1.56763072e-05f,
     -0.212387845f, -0.000862196903f, -0.212387845f, -0.000862196903f, -0.0f, 0.0229929183f,
@@ -46,17 +46,17 @@ static const float32_t nutrunner_rundown_law_f32_feas[45] = {
     -0.0f, -0.0f, 0.0115355002f
 };
 
-static const float32_t nutrunner_rundown_law_f32_law[9] = {
+static const float32_t nutrunner_rundown_law_f32_law[9] EMPC_RAMDATA = {
     -0.645040572f, 0.492795229f, -0.98044908f, -27.1037388f, -0.0296560768f, -27.181942f,
     -0.0677907169f, 6.66232663e-05f, 2939.49463f
 };
 
-static const float32_t nutrunner_rundown_law_f32_law_center[8] = {
+static const float32_t nutrunner_rundown_law_f32_law_center[8] EMPC_RAMDATA = {
     -2.66453526e-14f, 175.537598f, 2805.68799f, 3.14159274f, 50.0f, 1.99840139e-16f,
     3.88578059e-15f, -7.99360578e-14f
 };
 
-static const empc_law_f32_t nutrunner_rundown_law_f32 = {
+static const empc_law_f32_t nutrunner_rundown_law_f32 EMPC_RAMDATA = {
     8u, 1u, 1u, 0u, 1u, 5u,
     nutrunner_rundown_law_f32_theta_min,
     nutrunner_rundown_law_f32_theta_max,
@@ -71,7 +71,7 @@ static const empc_law_f32_t nutrunner_rundown_law_f32 = {
     nutrunner_rundown_law_node_jump
 };
 
-empc_status_t nutrunner_rundown_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
+EMPC_RAMFUNC empc_status_t nutrunner_rundown_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
 {
     float32_t theta_c[NUTRUNNER_RUNDOWN_LAW_N_PARAM];
     /* the node arrays were checked by the generator: the walk skips the index tests */

@@ -5,7 +5,7 @@
  */
 #include "nutrunner_shutoff_law.h"
 
-static const uint16_t nutrunner_shutoff_law_node_index[2067] = {
+static const uint16_t nutrunner_shutoff_law_node_index[2067] EMPC_RAMDATA = {
     0u, 1u, 2u, 3u, 4u, 5u,
     6u, 7u, 8u, 9u, 10u, 11u,
     12u, 13u, 14u, 15u, 5u, 16u,
@@ -353,7 +353,7 @@ static const uint16_t nutrunner_shutoff_law_node_index[2067] = {
     25u, 36u, 5u
 };
 
-static const uint16_t nutrunner_shutoff_law_node_jump[2067] = {
+static const uint16_t nutrunner_shutoff_law_node_jump[2067] EMPC_RAMDATA = {
     1u, 2u, 3u, 4u, 5u, 6u,
     7u, 8u, 9u, 10u, 11u, 12u,
     13u, 14u, 15u, 16u, 17u, 18u,
@@ -701,27 +701,27 @@ static const uint16_t nutrunner_shutoff_law_node_jump[2067] = {
     0u, 0u, 0u
 };
 
-static const float32_t nutrunner_shutoff_law_f32_theta_min[6] = {
+static const float32_t nutrunner_shutoff_law_f32_theta_min[6] EMPC_RAMDATA = {
     -80.0f, -20.0f, -3000.0f, -0.150000006f, -6.0f, -80.0f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_theta_max[6] = {
+static const float32_t nutrunner_shutoff_law_f32_theta_max[6] EMPC_RAMDATA = {
     80.0f, 20.0f, 3000.0f, 0.150000006f, 6.0f, 80.0f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_u_min[1] = {
+static const float32_t nutrunner_shutoff_law_f32_u_min[1] EMPC_RAMDATA = {
     -80.0f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_u_max[1] = {
+static const float32_t nutrunner_shutoff_law_f32_u_max[1] EMPC_RAMDATA = {
     80.0f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_u_safe[1] = {
+static const float32_t nutrunner_shutoff_law_f32_u_safe[1] EMPC_RAMDATA = {
     0.0f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_plane[1876] = {
+static const float32_t nutrunner_shutoff_law_f32_plane[1876] EMPC_RAMDATA = {
     9.09899172e-05f, 0.00707254559f, 0.000137200041f, 0.676989079f, 0.149090946f, -2.12845136e-17f,
     0.548050642f, 7.73595166e-05f, -0.0041318927f, 0.000103286395f, -0.792328119f, -0.156604052f,
     0.000125569321f, -0.344335705f, 6.41826773e-05f, 0.00244142301f, 9.85323859e-05f, 0.932188034f,
@@ -1037,7 +1037,7 @@ static const float32_t nutrunner_shutoff_law_f32_plane[1876] = {
     1.0261153f, 0.161717013f, 6.70521331e-18f, 0.9723261f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_feas[28] = {
+static const float32_t nutrunner_shutoff_law_f32_feas[28] EMPC_RAMDATA = {
     -9.06369096e-05f, -0.0396296866f, -0.000170522224f, 2.17943048f, 0.0093822768f, -2.96660976e-21f,
     0.111954249f, -0.000115154471f, -0.0389744863f, -0.000178108865f, 2.1431663f, 0.00980347861f,
     -1.77498064e-20f, 0.13472189f, -0.000132115965f, -0.0374158807f, -0.000194531356f, 2.05689168f,
@@ -1045,7 +1045,7 @@ static const float32_t nutrunner_shutoff_law_f32_feas[28] = {
     1.79538798f, 0.0129264118f, -2.36917762e-19f, 0.372273147f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_law[322] = {
+static const float32_t nutrunner_shutoff_law_f32_law[322] EMPC_RAMDATA = {
     -0.0117750876f, -1.29469395f, -0.017856393f, -76.6723709f, -20.2784538f, 0.24776879f,
     20.5670223f, -0.00919636339f, -1.03620851f, -0.0139541794f, -59.4418144f, -15.9419508f,
     0.242854357f, 61.543129f, -0.00919636339f, -1.03620851f, -0.0139541794f, -59.4418144f,
@@ -1102,7 +1102,7 @@ static const float32_t nutrunner_shutoff_law_f32_law[322] = {
     26.8464584f, -1.42351842f, 0.172963232f, -19.4771652f
 };
 
-static const float32_t nutrunner_shutoff_law_f32_law_center[276] = {
+static const float32_t nutrunner_shutoff_law_f32_law_center[276] EMPC_RAMDATA = {
     -2.39808173e-13f, 1.55431223e-14f, -9.99200722e-12f, 7.99360557e-16f, -1.01423037f, 7.10542736e-14f,
     -2.30926389e-13f, 6.66133815e-15f, -4.6629367e-12f, 3.83026949e-16f, -2.99864054f, -1.85311139f,
     1.33226763e-13f, -4.21884749e-14f, 1545.51709f, 9.99200696e-17f, 1.36764097f, 3.93078947f,
@@ -1151,7 +1151,7 @@ static const float32_t nutrunner_shutoff_law_f32_law_center[276] = {
     3.55271368e-14f, 19.2957039f, -2422.41162f, 0.135173351f, 5.92108774f, 0.0f
 };
 
-static const empc_law_f32_t nutrunner_shutoff_law_f32 = {
+static const empc_law_f32_t nutrunner_shutoff_law_f32 EMPC_RAMDATA = {
     6u, 1u, 2067u, 268u, 46u, 4u,
     nutrunner_shutoff_law_f32_theta_min,
     nutrunner_shutoff_law_f32_theta_max,
@@ -1166,7 +1166,7 @@ static const empc_law_f32_t nutrunner_shutoff_law_f32 = {
     nutrunner_shutoff_law_node_jump
 };
 
-empc_status_t nutrunner_shutoff_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
+EMPC_RAMFUNC empc_status_t nutrunner_shutoff_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
 {
     float32_t theta_c[NUTRUNNER_SHUTOFF_LAW_N_PARAM];
     /* the node arrays were checked by the generator: the walk skips the index tests */

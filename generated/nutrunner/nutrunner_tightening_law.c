@@ -5,7 +5,7 @@
  */
 #include "nutrunner_tightening_law.h"
 
-static const uint16_t nutrunner_tightening_law_node_index[1927] = {
+static const uint16_t nutrunner_tightening_law_node_index[1927] EMPC_RAMDATA = {
     0u, 1u, 2u, 3u, 4u, 5u,
     6u, 7u, 7u, 8u, 9u, 10u,
     11u, 12u, 13u, 14u, 15u, 16u,
@@ -330,7 +330,7 @@ static const uint16_t nutrunner_tightening_law_node_index[1927] = {
     6u
 };
 
-static const uint16_t nutrunner_tightening_law_node_jump[1927] = {
+static const uint16_t nutrunner_tightening_law_node_jump[1927] EMPC_RAMDATA = {
     1u, 2u, 3u, 4u, 5u, 6u,
     7u, 8u, 9u, 10u, 11u, 12u,
     13u, 14u, 15u, 16u, 17u, 18u,
@@ -655,29 +655,29 @@ static const uint16_t nutrunner_tightening_law_node_jump[1927] = {
     0u
 };
 
-static const float32_t nutrunner_tightening_law_f32_theta_min[9] = {
+static const float32_t nutrunner_tightening_law_f32_theta_min[9] EMPC_RAMDATA = {
     -80.0f, -11.0f, -600.0f, -0.100000001f, -20.0f, -0.100000001f,
     -5.0f, -80.0f, 10.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_theta_max[9] = {
+static const float32_t nutrunner_tightening_law_f32_theta_max[9] EMPC_RAMDATA = {
     80.0f, 66.0f, 6050.0f, 1.0f, 120.0f, 0.100000001f,
     5.0f, 80.0f, 55.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_u_min[1] = {
+static const float32_t nutrunner_tightening_law_f32_u_min[1] EMPC_RAMDATA = {
     -80.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_u_max[1] = {
+static const float32_t nutrunner_tightening_law_f32_u_max[1] EMPC_RAMDATA = {
     80.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_u_safe[1] = {
+static const float32_t nutrunner_tightening_law_f32_u_safe[1] EMPC_RAMDATA = {
     0.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_plane[2860] = {
+static const float32_t nutrunner_tightening_law_f32_plane[2860] EMPC_RAMDATA = {
     6.32001975e-05f, 0.0188098196f, 9.91053166e-05f, 0.367357016f, 3.73716512e-06f, -1.03442037f,
     -0.00545587577f, 4.65027915e-05f, -0.0249314178f, 0.00524608698f, 0.000165494086f, 0.000507235352f,
     0.000245974108f, -1.03789282f, 6.04313664e-06f, -0.0154508986f, -0.0136820152f, 1.51837304e-18f,
@@ -1157,7 +1157,7 @@ static const float32_t nutrunner_tightening_law_f32_plane[2860] = {
     0.00305269961f, 5.63893009e-05f, 0.010276542f, 1.98110032f
 };
 
-static const float32_t nutrunner_tightening_law_f32_feas[50] = {
+static const float32_t nutrunner_tightening_law_f32_feas[50] EMPC_RAMDATA = {
     -0.0f, 0.0187144f, 7.59718532e-05f, -1.02929199f, -0.00417845184f, -1.02929199f,
     -0.00417845184f, -0.0f, -0.0f, 0.111426383f, -0.0f, -0.0187144f,
     -7.59718532e-05f, 1.02929199f, 0.00417845184f, 1.02929199f, 0.00417845184f, -0.0f,
@@ -1169,7 +1169,7 @@ static const float32_t nutrunner_tightening_law_f32_feas[50] = {
     1.80317474e-18f, 1.82605493f
 };
 
-static const float32_t nutrunner_tightening_law_f32_law[670] = {
+static const float32_t nutrunner_tightening_law_f32_law[670] EMPC_RAMDATA = {
     -0.134648278f, -31.8749466f, -0.209004328f, -494.608154f, -0.00741699804f, 1752.29602f,
     11.5256729f, 0.387432307f, 40.9694862f, -325.248596f, -0.640395224f, -89.5020905f,
     -0.976100683f, 436.491638f, -0.0300855655f, 4897.31689f, 54.0247993f, 0.00133350992f,
@@ -1284,7 +1284,7 @@ static const float32_t nutrunner_tightening_law_f32_law[670] = {
     -0.977533102f, 2.25372759e-07f, -1.50343072f, 116.426765f
 };
 
-static const float32_t nutrunner_tightening_law_f32_law_center[603] = {
+static const float32_t nutrunner_tightening_law_f32_law_center[603] EMPC_RAMDATA = {
     -1.59872116e-13f, 27.5f, 2725.0f, 0.449999988f, 50.0f, -1.11022304e-17f,
     1.72084569e-14f, 3.10862447e-13f, 32.5f, -6.21724894e-14f, 10.0007553f, 4739.85938f,
     0.156042695f, 73.6883163f, -2.22044608e-17f, 1.11022302e-15f, 1.77635684e-14f, 32.5f,
@@ -1388,7 +1388,7 @@ static const float32_t nutrunner_tightening_law_f32_law_center[603] = {
     -2.22044605e-15f, 3.55271368e-14f, 47.581501f
 };
 
-static const empc_law_f32_t nutrunner_tightening_law_f32 = {
+static const empc_law_f32_t nutrunner_tightening_law_f32 EMPC_RAMDATA = {
     9u, 1u, 1927u, 286u, 67u, 5u,
     nutrunner_tightening_law_f32_theta_min,
     nutrunner_tightening_law_f32_theta_max,
@@ -1403,7 +1403,7 @@ static const empc_law_f32_t nutrunner_tightening_law_f32 = {
     nutrunner_tightening_law_node_jump
 };
 
-empc_status_t nutrunner_tightening_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
+EMPC_RAMFUNC empc_status_t nutrunner_tightening_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
 {
     float32_t theta_c[NUTRUNNER_TIGHTENING_LAW_N_PARAM];
     /* the node arrays were checked by the generator: the walk skips the index tests */
