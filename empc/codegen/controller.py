@@ -31,7 +31,7 @@ __all__ = ["ControllerPhase", "ControllerSwitch", "render_controller", "controll
            "RUNTIME_FILES", "OP_CODES"]
 
 RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "empc_law.c",
-                 "empc_observer.h", "empc_obs_layout.h", "empc_obs_kernels.h", "empc_obs_q31.c",
+                 "empc_observer.h", "empc_obs_layout.h", "empc_obs_kernels.h", "empc_obs_f32.h", "empc_obs_q31.c",
                  "empc_obs_f32.c", "empc_supervisor.h", "empc_supervisor.c",
                  "empc_controller.h", "empc_controller.c")
 #: Comparison operators as coded in ``empc_supervisor.h``.

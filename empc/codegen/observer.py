@@ -9,7 +9,7 @@ Output files (for observer name ``obs``):
 * ``obs.c`` — the ``static const`` tables (fixed-width types) and the glue calling
   observer runtime (``c_runtime/empc_obs_f32.c``, ``c_runtime/empc_obs_q31.c``);
 * the runtime files ``empc_types.h``, ``empc_fixed.{h,c}``, ``empc_observer.h`` (the API),
-  ``empc_obs_layout.h``, ``empc_obs_kernels.h`` (internal), ``empc_obs_q31.c``,
+  ``empc_obs_layout.h``, ``empc_obs_kernels.h``, ``empc_obs_f32.h`` (internal), ``empc_obs_q31.c``,
   ``empc_obs_f32.c``, copied verbatim.
 
 Every decision (Q-formats, shifts, layout) is made in Python; the templates only print.
@@ -30,7 +30,7 @@ from .render import banner, c_float32, c_ident, c_int, environment, runtime_sour
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
 
 RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_obs_layout.h",
-                 "empc_obs_kernels.h", "empc_obs_q31.c", "empc_obs_f32.c")
+                 "empc_obs_kernels.h", "empc_obs_f32.h", "empc_obs_q31.c", "empc_obs_f32.c")
 
 
 def mem_len(design: ObserverDesign) -> int:

@@ -4,6 +4,7 @@
  * @brief Tables of observer "nutrunner_obs" and the glue to the observer runtime (empc_observer.h).
  */
 #include "nutrunner_obs.h"
+#include "empc_obs_f32.h"
 
 /* ---------------------------------------------------------------- fixed-point tables */
 static const int8_t nutrunner_obs_y_exp[5] = {
@@ -1082,6 +1083,13 @@ static const empc_obs_f32_table_t nutrunner_obs_f32_table EMPC_RAMDATA = {
 };
 
 /* ---------------------------------------------------------------- glue */
+/* the float32 table's sizes as constants (the same obs_layout as the runtime's): the float32
+ * step, reset and input below are the runtime's (empc_obs_f32.h) compiled at these sizes */
+static EMPC_INLINE empc_obs_dims_t nutrunner_obs_dims(void)
+{
+    return empc_obs_dims(NUTRUNNER_OBS_NX_MAX, NUTRUNNER_OBS_NY, NUTRUNNER_OBS_NU, NUTRUNNER_OBS_DELAY);
+}
+
 empc_status_t nutrunner_obs_init_q31(nutrunner_obs_q31_state_t *s, uint8_t mode)
 {
     return empc_obs_init_q31(&nutrunner_obs_q31_table, &s->hdr, s->mem, mode);
@@ -1137,17 +1145,17 @@ empc_status_t nutrunner_obs_set_f32(nutrunner_obs_f32_state_t *s, const float *x
 
 EMPC_RAMFUNC empc_status_t nutrunner_obs_step_f32(nutrunner_obs_f32_state_t *s, const float *y, float *xhat)
 {
-    return empc_obs_step_f32(&nutrunner_obs_f32_table, &s->hdr, s->mem, y, xhat);
+    return empc_obs_step_f32_p(&nutrunner_obs_f32_table, nutrunner_obs_dims(), &s->hdr, s->mem, y, xhat);
 }
 
 EMPC_RAMFUNC empc_status_t nutrunner_obs_reset_f32(nutrunner_obs_f32_state_t *s, uint8_t reset, float *xhat)
 {
-    return empc_obs_reset_f32(&nutrunner_obs_f32_table, &s->hdr, s->mem, reset, xhat);
+    return empc_obs_reset_f32_p(&nutrunner_obs_f32_table, nutrunner_obs_dims(), &s->hdr, s->mem, reset, xhat);
 }
 
 EMPC_RAMFUNC empc_status_t nutrunner_obs_input_f32(nutrunner_obs_f32_state_t *s, const float *u)
 {
-    return empc_obs_input_f32(&nutrunner_obs_f32_table, &s->hdr, s->mem, u);
+    return empc_obs_input_f32_p(&nutrunner_obs_f32_table, nutrunner_obs_dims(), &s->hdr, s->mem, u);
 }
 
 void nutrunner_obs_offset_f32(const nutrunner_obs_f32_state_t *s, float *e_now)
