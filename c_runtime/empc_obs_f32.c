@@ -18,8 +18,17 @@ static int table_f32_ok(const empc_obs_f32_table_t *t)
     }
     for (q = 0u; q < t->n_modes; ++q) {
         const empc_obs_mode_f32_t *m = &t->modes[q];
-        if (m->nx == 0u || m->nx > t->nx_max || (m->nd != 0u && (m->nd != t->nu || t->delay == 0u))) {
+        uint32_t k;
+        if (m->nx == 0u || m->nx > t->nx_max || (m->nd != 0u && (m->nd != t->nu || t->delay == 0u)) ||
+            (uint32_t)m->cd_r0 + m->cd_n > t->ny || (uint32_t)m->n_pick + m->cd_n > t->ny ||
+            (m->cd_n != 0u && (m->CD == 0 || m->cd_nc == 0u || (uint32_t)m->cd_c0 + m->cd_nc > m->nx)) ||
+            (m->n_pick != 0u && m->pick == 0)) {
             return 0;
+        }
+        for (k = 0u; k < m->n_pick; ++k) {
+            if (m->pick[2u * k] >= t->ny || m->pick[2u * k + 1u] >= m->nx) {
+                return 0;
+            }
         }
     }
     for (q = 0u; q < t->n_resets; ++q) {

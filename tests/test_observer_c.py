@@ -97,7 +97,8 @@ def test_fixed_c_is_bit_exact_with_the_python_model(replays):
 def test_float32_c_is_bit_exact_with_the_python_float32_model(replays):
     for r in replays:
         a, b = np.nan_to_num(r["x32"], nan=-1.0), np.nan_to_num(r["xc32"], nan=-1.0)
-        assert np.array_equal(a.astype(np.float32), b.astype(np.float32))
+        # the bits, so that the sign of a zero counts too
+        assert np.array_equal(a.astype(np.float32).view(np.uint32), b.astype(np.float32).view(np.uint32))
 
 
 def test_no_saturation_on_nominal_runs(replays):

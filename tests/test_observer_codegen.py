@@ -171,3 +171,42 @@ def test_reset_operator_in_place_only_when_no_row_reads_a_written_entry(R, r, E,
     assert np.array_equal(xo[:nt], expect)
     copy, rows, n_off = reset_rows(rs, np.float32)
     assert op["n_row"] == len(rows) and op["n_off"] == n_off and op["n_copy_x"] == len(copy)
+
+
+def test_output_rows_copy_the_measured_states_and_keep_the_rest_one_block(design):
+    """output_rows (the float runtime's ŷ = C x + D u): a channel that reads one state with
+    coefficient 1 is a pick; the other channels span one row block on the span of their nonzero
+    columns. output_mv equals the dense product (finite inputs: only exact zero products are
+    left out, which change no finite sum)."""
+    from empc.observer.reference import _mv, output_mv, output_rows
+
+    # the nutrunner: three measured states (channels 0, 1, 4), two torque channels on x1..x6
+    C, D = design.modes[1].C, design.modes[1].D
+    picks, r0, r1, c0, c1 = output_rows(C, D)
+    assert picks == [(0, 0), (1, 2), (4, 1)] and (r0, r1, c0, c1) == (2, 4, 1, 7)
+    # a pick row inside the block range is computed as a block row; D keeps a row out of picks
+    C2 = np.array([[0, 1.0, 0, 0], [0.5, 0, 0, 0.25], [0, 0, 1.0, 0], [0, 0, 0, 2.0], [1.0, 0, 0, 0]])
+    D2 = np.zeros((5, 2))
+    assert output_rows(C2, D2) == ([(0, 1), (4, 0)], 1, 4, 0, 4)
+    D2[4, 1] = 0.5
+    assert output_rows(C2, D2) == ([(0, 1)], 1, 5, 0, 4)
+    # every channel a pick, and none: a block of all rows (zero columns at the ends dropped)
+    assert output_rows(np.eye(3), np.zeros((3, 1))) == ([(0, 0), (1, 1), (2, 2)], 0, 0, 0, 1)
+    C3 = np.array([[0, 0, 2.0, 0], [0, 3.0, 0, 0]])
+    assert output_rows(C3, np.zeros((2, 1))) == ([], 0, 2, 1, 3)
+    assert output_rows(np.zeros((2, 3)), np.zeros((2, 1))) == ([], 0, 2, 0, 1)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        ny, n, m = rng.integers(1, 6), rng.integers(1, 8), rng.integers(1, 3)
+        Cr = rng.normal(size=(ny, n)) * (rng.random((ny, n)) < 0.4)
+        for i in np.flatnonzero(rng.random(ny) < 0.4):
+            Cr[i] = 0.0
+            Cr[i, rng.integers(n)] = 1.0
+        Dr = rng.normal(size=(ny, m)) * (rng.random((ny, m)) < 0.2)
+        for dt in (np.float32, np.float64):
+            Cf, Df = Cr.astype(dt), Dr.astype(dt)
+            Dn = Df if np.any(Df != 0) else None
+            x, u = rng.normal(size=n).astype(dt), rng.normal(size=m).astype(dt)
+            dense = _mv(Cf, x, Dn, u if Dn is not None else None)
+            sparse = output_mv(output_rows(Cr, Dr, dt), Cf, x, Dn, u if Dn is not None else None)
+            assert sparse.dtype == dt and np.array_equal(sparse, dense)

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..observer.design import ObserverDesign
 from ..observer.fixed import AffineQ31, FixedTables, quantise_design
-from ..observer.reference import delay_operators, reset_rows, tagged_window_operators
+from ..observer.reference import delay_operators, output_rows, reset_rows, tagged_window_operators
 from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
 
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
@@ -173,10 +173,18 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
             farrays.append(dict(ctype="float32_t", name=f"{pre}_c_f32",
                                 values=[float(v) for v in np.ravel(cw)], fmt="f32"))
         nd = design.m if np.any(md.D.astype(np.float32) != 0) else 0
-        farrays.append(dict(ctype="float32_t", name=f"{pre}_CD_f32", fmt="f32",
-                            values=[float(v) for v in _colmajor(np.hstack([md.C, md.D[:, :nd]]))]))
-        fm_["CD"] = f"{pre}_CD_f32"
-        fm_["nd"] = nd
+        # the output operator: measured states copied, the other rows one block (output_rows)
+        picks, r0, r1, c0, c1 = output_rows(md.C, md.D, np.float32)
+        fm_.update(CD="0", nd=nd, cd_r0=r0, cd_n=r1 - r0, cd_c0=c0, cd_nc=c1 - c0, n_pick=len(picks), pick="0")
+        if r1 > r0:
+            farrays.append(dict(ctype="float32_t", name=f"{pre}_CD_f32", fmt="f32",
+                                values=[float(v) for v in _colmajor(np.hstack([md.C[r0:r1, c0:c1],
+                                                                               md.D[r0:r1, :nd]]))]))
+            fm_["CD"] = f"{pre}_CD_f32"
+        if picks:
+            fm_["pick"] = f"{pre}_pick"
+            farrays.append(dict(ctype="uint8_t", name=f"{pre}_pick", fmt="u8",
+                                values=[int(v) for p in picks for v in p]))
         farrays.append(dict(ctype="float32_t", name=f"{pre}_L_f32", values=[float(v) for v in _colmajor(md.L)],
                             fmt="f32"))
         fm_["L"] = f"{pre}_L_f32"

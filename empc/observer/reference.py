@@ -24,7 +24,7 @@ import numpy as np
 from .design import ObserverDesign
 
 __all__ = ["STATUS", "FloatObserver", "measurement_validity", "delay_operators", "reset_rows",
-           "tagged_window_operators"]
+           "output_rows", "output_mv", "tagged_window_operators"]
 
 #: Status bits, mirrored from ``c_runtime/empc_types.h``.
 STATUS = {
@@ -90,6 +90,51 @@ def _mv(A: np.ndarray, x: np.ndarray, B: np.ndarray | None = None, u: np.ndarray
 
 def _nonzero_or_none(c: np.ndarray) -> np.ndarray | None:
     return c if np.any(c != 0) else None
+
+
+def output_rows(C: np.ndarray, D: np.ndarray, dtype=np.float32) -> tuple[list, int, int, int, int]:
+    """The structure of the output operator ``ŷ = C x + D u`` as the float runtime evaluates it
+    (``empc_obs_mode_f32_t``: ``pick``, ``cd_r0``, ``cd_n``, ``cd_c0``, ``cd_nc``).
+
+    ``C`` and ``D`` are rounded to ``dtype`` first. A *pick* channel reads one state with
+    coefficient exactly 1 and has no other coefficient (a measured state): ``ŷ_j = x_i``, copied
+    exactly. The other channels lie in the row range ``[r0, r1)`` (its smallest span); those
+    rows are one dense block on the state columns ``[c0, c1)`` (the smallest span of their
+    nonzero columns; ``[0, 1)`` when there is none) and all of ``D``, evaluated as
+    :func:`_mv` does — the zero columns outside the span are left out, a pick row inside the
+    range is computed as a row of the block. Returns ``(picks, r0, r1, c0, c1)``: ``picks`` the
+    ``(channel, state)`` pairs of the channels outside ``[r0, r1)`` (all channels when
+    ``r0 = r1 = 0``).
+    """
+    f = np.dtype(dtype).type
+    Cf, Df = np.asarray(C).astype(f), np.asarray(D).astype(f)
+    ny = Cf.shape[0]
+    picked = {}
+    for i in range(ny):
+        nz = np.flatnonzero(Cf[i] != 0)
+        if nz.size == 1 and Cf[i, nz[0]] == 1 and not np.any(Df[i] != 0):
+            picked[i] = int(nz[0])
+    rest = [i for i in range(ny) if i not in picked]
+    if not rest:
+        return [(i, picked[i]) for i in range(ny)], 0, 0, 0, 1
+    r0, r1 = rest[0], rest[-1] + 1
+    cols = np.flatnonzero(np.any(Cf[r0:r1] != 0, axis=0))
+    c0, c1 = (int(cols[0]), int(cols[-1]) + 1) if cols.size else (0, 1)
+    return [(i, picked[i]) for i in range(ny) if not r0 <= i < r1], r0, r1, c0, c1
+
+
+def output_mv(structure, C: np.ndarray, x: np.ndarray, D: np.ndarray | None = None,
+              u: np.ndarray | None = None) -> np.ndarray:
+    """``ŷ = C x + D u`` in the order of the float runtime (``empc_obs_step_f32``): the picks
+    copied, the block ``C[r0:r1, c0:c1] x[c0:c1] + D[r0:r1] u`` by :func:`_mv`; ``structure`` is
+    that of :func:`output_rows` (``D`` None: left out)."""
+    picks, r0, r1, c0, c1 = structure
+    yh = np.zeros(C.shape[0], C.dtype)
+    for j, i in picks:
+        yh[j] = x[i]
+    if r1 > r0:
+        yh[r0:r1] = _mv(C[r0:r1, c0:c1], x[c0:c1], None if D is None else D[r0:r1], u)
+    return yh
 
 
 def reset_rows(reset, dtype=np.float32) -> tuple[list, list, int]:
@@ -249,7 +294,8 @@ class FloatObserver:
             P, W, c = delay_operators(md, design.d)
             c = c.astype(f)
             self._m.append(dict(P=P.astype(f), W=W.astype(f), c=c if np.any(c != 0) else None,
-                                C=md.C.astype(f), D=_nonzero_or_none(md.D.astype(f)), L=md.L.astype(f)))
+                                C=md.C.astype(f), D=_nonzero_or_none(md.D.astype(f)), L=md.L.astype(f),
+                                out=output_rows(md.C, md.D, self.dtype)))
         # resets on (x, e): map R x + R_e e + r, offset E x + E_e e + s, as the runtime's rows
         self._r = [reset_rows(rs, self.dtype) for rs in design.resets]
         # a window whose only tag is such a reset: one operator (None: runs and the reset)
@@ -285,7 +331,8 @@ class FloatObserver:
         valid, st = measurement_validity(d, np.asarray(y, self.dtype), self.dtype == np.float32)
         M = self._m[self.mode_delayed]
         # D u_{k-d} is left out when D = 0 (as the C table does; with d = 0 it must be)
-        yh = _mv(M["C"], self.xp, M["D"], self.ubuf[0]) if M["D"] is not None else _mv(M["C"], self.xp)
+        # (the measured states copied, the other channels as one block: output_rows)
+        yh = output_mv(M["out"], M["C"], self.xp, M["D"], self.ubuf[0] if M["D"] is not None else None)
         yv = np.where(valid, np.asarray(y, self.dtype), 0).astype(self.dtype)
         nu = np.where(valid, (yv - yh) - self.e, f(0)).astype(self.dtype)
         if valid.any():

@@ -21,8 +21,10 @@
 
 #if defined(__GNUC__)
 #define EMPC_OBS_RARE_(c) __builtin_expect(!!(c), 0)
+#define EMPC_OBS_LIKELY_(c) __builtin_expect(!!(c), 1)
 #else
 #define EMPC_OBS_RARE_(c) (c)
+#define EMPC_OBS_LIKELY_(c) (c)
 #endif
 
 /** The sizes of a float32 table and the offsets of its memory parts (those of obs_layout). */
@@ -390,24 +392,32 @@ static EMPC_INLINE empc_status_t empc_obs_step_f32_p(const empc_obs_f32_table_t 
         return EMPC_STATUS_BAD_ARG;
     }
     m = &t->modes[h->mode_delayed];
-    /* yhat = C xp + D u_{k-d} into w1 (D left out when it is zero; with d = 0 it must be) */
-    cm_f32(D.ny, m->CD, xp, m->nx, mem + D.ub, m->nd, 0, w1);
+    /* yhat = C xp + D u_{k-d} into w1 (D left out when it is zero; with d = 0 it must be):
+     * the measured states copied, the other rows one block on the span of their nonzero
+     * columns (empc.observer.reference.output_rows) */
+    {
+        const uint8_t *pk = m->pick;
+        for (j = m->n_pick; j != 0u; --j, pk += 2) {
+            w1[pk[0]] = xp[pk[1]];
+        }
+    }
+    if (m->cd_n != 0u) {
+        cm_f32(m->cd_n, m->CD, xp + m->cd_c0, m->cd_nc, mem + D.ub, m->nd, 0, w1 + m->cd_r0);
+    }
     {
         const float *lo = t->y_lo;
         const float *hi = t->y_hi;
         const uint32_t ny = D.ny;
         for (j = 0u; j < ny; ++j) {
-            /* innovations into w2; the bounds are finite: NaN and +-Inf fail this test too
-             * (the difference of an invalid reading is formed but not used) */
+            /* innovations into w2; the bounds are finite: NaN and +-Inf fail this test too.
+             * One test pair per channel on the common path, the status of a bad reading in
+             * the rare branch (with constant ny the loop is unrolled) */
             const float v = y[j];
-            const float nu = (v - w1[j]) - e[j];
-            const uint32_t ok = (uint32_t)(v >= lo[j]) & (uint32_t)(v <= hi[j]);
-            w2[j] = (ok != 0u) ? nu : 0.0f;
-            nvalid += ok;
-        }
-        for (j = 0u; nvalid != ny && j < ny; ++j) {
-            const float v = y[j];
-            if (!(v >= lo[j] && v <= hi[j])) {
+            if (EMPC_OBS_LIKELY_(v >= lo[j] && v <= hi[j])) {
+                w2[j] = (v - w1[j]) - e[j];
+                ++nvalid;
+            } else {
+                w2[j] = 0.0f;
                 st |= is_finite_f32(v) ? EMPC_STATUS_MEAS_RANGE : EMPC_STATUS_MEAS_NAN;
             }
         }

@@ -197,9 +197,19 @@ typedef struct {
     uint8_t nx;
     const float *M;        /**< delay operators, column-major */
     const float *c;        /**< dd x nx: c_1 ... c_dd, or NULL when gamma = 0 */
-    const float *CD;       /**< yhat = [C D][x; u], ny x (nx + nd) */
+    const float *CD;       /**< the output block: yhat rows cd_r0 .. cd_r0+cd_n-1 =
+                                [C D] restricted to those rows and the x columns
+                                cd_c0 .. cd_c0+cd_nc-1 (and all nd columns of D),
+                                cd_n x (cd_nc + nd); NULL when cd_n = 0 */
     uint8_t nd;            /**< D columns stored: nu, or 0 when D = 0 */
     const float *L;        /**< gain, nx x ny */
+    uint8_t cd_r0;         /**< first row of the output block */
+    uint8_t cd_n;          /**< its rows (0: every channel is a pick) */
+    uint8_t cd_c0;         /**< its first x column */
+    uint8_t cd_nc;         /**< its x columns (>= 1 when cd_n > 0) */
+    uint8_t n_pick;        /**< channels outside the block: each reads one state with
+                                coefficient 1 (a measured state), yhat_j = x_i exactly */
+    const uint8_t *pick;   /**< 2 n_pick: (channel j, state i) pairs */
 } empc_obs_mode_f32_t;
 
 /** One reset, float32, on (x, e) (nx_source and ny inputs): one sparse operator

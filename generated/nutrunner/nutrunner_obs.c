@@ -639,13 +639,12 @@ static const float32_t nutrunner_obs_m0_M_f32[266] EMPC_RAMDATA = {
     6.29004433e-07f, 0.792120397f, 4.79419396e-05f, 0.515244663f, 8.5378872e-07f, 0.00924227852f,
     2.39139819e-11f, 2.70673354e-07f
 };
-static const float32_t nutrunner_obs_m0_CD_f32[35] EMPC_RAMDATA = {
-    1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
-    0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
-    0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
-    -3658.41577f, 0.0f, 0.0f, 0.0f, -3.0f, -14.8514853f,
-    0.0f, 0.0f, 0.0f, -739.0f, -3743.31689f, 0.0f,
-    0.0f, 0.0f, -3.0f, -30.0123768f, 0.0f
+static const float32_t nutrunner_obs_m0_CD_f32[12] EMPC_RAMDATA = {
+    13.4363632f, 66.516655f, 0.0545454547f, 0.270027012f, -739.0f, -3658.41577f,
+    -3.0f, -14.8514853f, -739.0f, -3743.31689f, -3.0f, -30.0123768f
+};
+static const uint8_t nutrunner_obs_m0_pick[6] EMPC_RAMDATA = {
+    0u, 0u, 1u, 2u, 4u, 1u
 };
 static const float32_t nutrunner_obs_m0_L_f32[35] EMPC_RAMDATA = {
     4.18066276e-10f, 6.53687513e-15f, 5.20154683e-11f, 1.30834985e-16f, 9.59912596e-13f, -1.14534025e-17f,
@@ -702,13 +701,12 @@ static const float32_t nutrunner_obs_m1_M_f32[266] EMPC_RAMDATA = {
     8.2418012e-07f, 0.792120397f, 4.79409064e-05f, 0.515224695f, 8.52682945e-07f, 0.00922547467f,
     2.47564608e-11f, 2.86997334e-07f
 };
-static const float32_t nutrunner_obs_m1_CD_f32[35] EMPC_RAMDATA = {
-    1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
-    0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
-    0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
-    -3658.41577f, 0.0f, 0.0f, 0.0f, -3.0f, -14.8514853f,
-    0.0f, 0.0f, 0.0f, -739.0f, -3743.31689f, 0.0f,
-    0.0f, 0.0f, -3.0f, -30.0123768f, 0.0f
+static const float32_t nutrunner_obs_m1_CD_f32[12] EMPC_RAMDATA = {
+    13.4363632f, 66.516655f, 0.0545454547f, 0.270027012f, -739.0f, -3658.41577f,
+    -3.0f, -14.8514853f, -739.0f, -3743.31689f, -3.0f, -30.0123768f
+};
+static const uint8_t nutrunner_obs_m1_pick[6] EMPC_RAMDATA = {
+    0u, 0u, 1u, 2u, 4u, 1u
 };
 static const float32_t nutrunner_obs_m1_L_f32[35] EMPC_RAMDATA = {
     4.18066276e-10f, 6.31099177e-15f, 5.1447329e-11f, 1.69102462e-15f, 9.54016813e-13f, -1.67139538e-15f,
@@ -745,12 +743,12 @@ static const float32_t nutrunner_obs_m2_M_f32[150] EMPC_RAMDATA = {
     3.37887442e-08f, 0.000127229287f, 0.164665654f, 0.000229420082f, 0.850062191f, 9.9470725e-09f,
     6.40385842e-05f, 0.792120397f, 4.69183724e-05f, 0.499842703f, 8.60060523e-10f, 1.28527354e-05f
 };
-static const float32_t nutrunner_obs_m2_CD_f32[25] EMPC_RAMDATA = {
-    1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
-    0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
-    0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
-    -3743.31689f, 0.0f, 0.0f, 0.0f, -3.0f, -30.0123768f,
-    0.0f
+static const float32_t nutrunner_obs_m2_CD_f32[8] EMPC_RAMDATA = {
+    13.4363632f, 66.516655f, 0.0545454547f, 0.270027012f, -739.0f, -3743.31689f,
+    -3.0f, -30.0123768f
+};
+static const uint8_t nutrunner_obs_m2_pick[6] EMPC_RAMDATA = {
+    0u, 0u, 1u, 2u, 4u, 1u
 };
 static const float32_t nutrunner_obs_m2_L_f32[25] EMPC_RAMDATA = {
     4.18066276e-10f, 4.80028945e-15f, 4.42149234e-11f, -4.5936582e-16f, 5.64271449e-13f, 2.76343271e-12f,
@@ -786,12 +784,12 @@ static const float32_t nutrunner_obs_m3_M_f32[150] EMPC_RAMDATA = {
     3.37887442e-08f, 0.000127229287f, 0.164665654f, 0.000229420082f, 0.850062191f, 9.9470725e-09f,
     6.40385842e-05f, 0.792120397f, 4.69183724e-05f, 0.499842703f, 8.60060523e-10f, 1.28527354e-05f
 };
-static const float32_t nutrunner_obs_m3_CD_f32[25] EMPC_RAMDATA = {
-    1.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f,
-    0.0f, 13.4363632f, 66.516655f, 1.0f, 0.0f, 1.0f,
-    0.0545454547f, 0.270027012f, 0.0f, 0.0f, 0.0f, -739.0f,
-    -3743.31689f, 0.0f, 0.0f, 0.0f, -3.0f, -30.0123768f,
-    0.0f
+static const float32_t nutrunner_obs_m3_CD_f32[8] EMPC_RAMDATA = {
+    13.4363632f, 66.516655f, 0.0545454547f, 0.270027012f, -739.0f, -3743.31689f,
+    -3.0f, -30.0123768f
+};
+static const uint8_t nutrunner_obs_m3_pick[6] EMPC_RAMDATA = {
+    0u, 0u, 1u, 2u, 4u, 1u
 };
 static const float32_t nutrunner_obs_m3_L_f32[25] EMPC_RAMDATA = {
     4.18066276e-10f, 4.80028945e-15f, 4.42149234e-11f, -4.5936582e-16f, 5.64271449e-13f, 2.76343271e-12f,
@@ -1044,16 +1042,20 @@ static const float32_t nutrunner_obs_r2_G_f32[180] EMPC_RAMDATA = {
 
 static const empc_obs_mode_f32_t nutrunner_obs_f32_modes[4] EMPC_RAMDATA = {
     { /* rundown */
-        7u, nutrunner_obs_m0_M_f32, 0, nutrunner_obs_m0_CD_f32, 0u, nutrunner_obs_m0_L_f32
+        7u, nutrunner_obs_m0_M_f32, 0, nutrunner_obs_m0_CD_f32, 0u, nutrunner_obs_m0_L_f32,
+        2u, 2u, 1u, 6u, 3u, nutrunner_obs_m0_pick
     },
     { /* tightening */
-        7u, nutrunner_obs_m1_M_f32, 0, nutrunner_obs_m1_CD_f32, 0u, nutrunner_obs_m1_L_f32
+        7u, nutrunner_obs_m1_M_f32, 0, nutrunner_obs_m1_CD_f32, 0u, nutrunner_obs_m1_L_f32,
+        2u, 2u, 1u, 6u, 3u, nutrunner_obs_m1_pick
     },
     { /* shutoff */
-        5u, nutrunner_obs_m2_M_f32, 0, nutrunner_obs_m2_CD_f32, 0u, nutrunner_obs_m2_L_f32
+        5u, nutrunner_obs_m2_M_f32, 0, nutrunner_obs_m2_CD_f32, 0u, nutrunner_obs_m2_L_f32,
+        2u, 2u, 1u, 4u, 3u, nutrunner_obs_m2_pick
     },
     { /* release */
-        5u, nutrunner_obs_m3_M_f32, 0, nutrunner_obs_m3_CD_f32, 0u, nutrunner_obs_m3_L_f32
+        5u, nutrunner_obs_m3_M_f32, 0, nutrunner_obs_m3_CD_f32, 0u, nutrunner_obs_m3_L_f32,
+        2u, 2u, 1u, 4u, 3u, nutrunner_obs_m3_pick
     }
 };
 
