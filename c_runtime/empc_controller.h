@@ -101,4 +101,96 @@ empc_status_t empc_ctl_init(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs);
 empc_status_t empc_ctl_step(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs, const float32_t *y,
                             float32_t *u);
 
+/* ------------------------------------------------------------------------------------------
+ * One sample, as a static inline function: empc_ctl_step calls it with any controller; a
+ * generated controller's <name>_step with the address of its own static const empc_ctl_t, so
+ * the compiler reads the sizes, the supervisor's tables and the observer's entry points at
+ * compile time (direct calls instead of calls through the ops pointers, the switch scan
+ * unrolled). Same operations in the same order in both cases: the results are bit-identical.
+ * ------------------------------------------------------------------------------------------ */
+static inline void empc_ctl_safe_(const empc_ctl_t *c, float32_t *u)
+{
+    uint8_t i;
+    for (i = 0; i < c->nu; i++) {
+        u[i] = c->u_safe[i];
+    }
+}
+
+/* theta = [xhat; u_prev; r_phase] of `phase` fits in the header (and the estimate in its
+ * first EMPC_CTL_MAX_X entries) */
+static inline int empc_ctl_fits_(const empc_ctl_t *c, uint8_t phase)
+{
+    const uint8_t nx = c->nx[phase];
+    return nx <= EMPC_CTL_MAX_X && (uint16_t)nx + c->nu + c->n_ref[phase] <= EMPC_CTL_MAX_THETA;
+}
+
+/* theta[nx .. nx + nu) = u_prev; the observer writes xhat into theta[0 .. nx) itself */
+static inline void empc_ctl_theta_u_(const empc_ctl_t *c, empc_ctl_hdr_t *h)
+{
+    float32_t *t = h->theta + c->nx[h->phase];
+    uint8_t i;
+    for (i = 0; i < c->nu; i++) {
+        t[i] = h->u_prev[i];
+    }
+}
+
+static inline empc_status_t empc_ctl_step_p(const empc_ctl_t *c, empc_ctl_hdr_t *h, void *obs,
+                                             const float32_t *y, float32_t *u)
+{
+    empc_status_t st;
+    uint8_t nx, nr, i;
+    int sw;
+    if (c == 0 || h == 0 || obs == 0 || y == 0 || u == 0) {
+        return EMPC_STATUS_BAD_ARG;
+    }
+    if (h->phase >= c->n_phase || !empc_ctl_fits_(c, h->phase)) {
+        empc_ctl_safe_(c, u);
+        h->status = EMPC_STATUS_BAD_ARG;
+        return h->status;
+    }
+    /* 1. observer: the estimate goes straight into the head of theta */
+    st = c->ops.step(obs, y, h->theta);
+    /* 2. supervisor, on s = [xhat; u_prev], the head of the law's theta */
+    empc_ctl_theta_u_(c, h);
+    sw = empc_supervisor_select_p(c->sup, h->phase, h->theta, h->samples_in_phase);
+    if (sw >= 0) {
+        /* the reset maps the estimate in place (and may change its size) */
+        empc_status_t rs = c->ops.reset(obs, (uint8_t)sw, h->theta);
+        st |= rs;
+        if ((rs & EMPC_STATUS_BAD_ARG) == 0u) {
+            h->phase = c->switch_target[sw];
+            h->samples_in_phase = 0u;
+            if (h->phase >= c->n_phase || !empc_ctl_fits_(c, h->phase)) {
+                empc_ctl_safe_(c, u);
+                h->status = st | EMPC_STATUS_BAD_ARG;
+                return h->status;
+            }
+            empc_ctl_theta_u_(c, h);
+        }
+    }
+    /* 3. law on theta = [xhat; u_prev; r_phase] */
+    nx = c->nx[h->phase];
+    nr = c->n_ref[h->phase];
+    for (i = 0; i < nr; i++) {
+        h->theta[nx + c->nu + i] = c->ref[h->phase][i];
+    }
+    {
+        empc_status_t ls = c->law[h->phase](h->theta, u, &h->law_index);
+        if ((ls & EMPC_STATUS_MEAS_NAN) != 0u) {
+            empc_ctl_safe_(c, u);
+        }
+        st |= ls;
+    }
+    /* 4. the applied input */
+    st |= c->ops.input(obs, u);
+    for (i = 0; i < c->nu; i++) {
+        h->u_prev[i] = u[i];
+    }
+    if (h->samples_in_phase < 0xFFFFFFFFu) {
+        h->samples_in_phase++;
+    }
+    h->status = st;
+    return st;
+}
+
 #endif /* EMPC_CONTROLLER_H */

@@ -3,6 +3,9 @@
  * @brief Generic observer calls, float32; see empc_observer.h. init and set, and the per-sample
  *        calls of empc_obs_f32.h with the sizes the table holds.
  */
+/* the generated glue runs its own copy of the sample (empc_obs_f32.h at its constant sizes):
+ * this generic copy is not marked for SRAM (EMPC_RAMFUNC) */
+#define EMPC_OBS_HOT_
 #include "empc_obs_f32.h"
 
 /* the table checks of init: sizes, layout, the modes' sizes and the resets' modes (the
@@ -103,19 +106,19 @@ empc_status_t empc_obs_set_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h,
 }
 
 
-EMPC_RAMFUNC empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+empc_status_t empc_obs_step_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                              const float *y, float *xhat)
 {
     return empc_obs_step_f32_p(t, empc_obs_dims_of(t), h, mem, y, xhat);
 }
 
-EMPC_RAMFUNC empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+empc_status_t empc_obs_reset_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                               uint8_t r, float *xhat)
 {
     return empc_obs_reset_f32_p(t, empc_obs_dims_of(t), h, mem, r, xhat);
 }
 
-EMPC_RAMFUNC empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
+empc_status_t empc_obs_input_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                               const float *u)
 {
     return empc_obs_input_f32_p(t, empc_obs_dims_of(t), h, mem, u);

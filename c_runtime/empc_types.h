@@ -40,10 +40,12 @@ enum {
  *   -DEMPC_RAMFUNC='__attribute__((section(".ramfunc"),noinline))'
  *   -DEMPC_RAMDATA='__attribute__((section(".ramdata")))'
  * and place the output sections .ramfunc and .ramdata in SRAM in the linker script (loaded from
- * flash by the startup code, as .data is). EMPC_RAMFUNC marks the functions of one controller
- * sample that are out of line (controller step, observer step/reset/input and its kernels, law
- * step with its tree walk, supervisor); EMPC_RAMDATA the tables they read (law, observer float32,
- * controller). Never mark a function that is declared inline.
+ * flash by the startup code, as .data is). EMPC_RAMFUNC marks the out-of-line functions of one
+ * sample of a generated controller (its step with the supervisor inlined, the observer's
+ * step/reset/input with its kernels, each law step with its tree walk); EMPC_RAMDATA the tables
+ * they read (law, observer float32, controller). The generic entry points that a generated
+ * controller does not call (empc_ctl_step, empc_supervisor_select, empc_obs_*_f32) stay in
+ * flash. Never mark an always_inline function.
  * @{
  */
 #ifndef EMPC_RAMFUNC

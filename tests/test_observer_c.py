@@ -351,10 +351,11 @@ def test_cross_compiles_for_cortex_m_without_ram_globals(clib, tmp_path):
 
 def test_sram_placement_macros_put_the_sample_in_their_sections(tmp_path):
     """EMPC_RAMFUNC / EMPC_RAMDATA (empc_types.h): empty by default (no such sections, .data and
-    .bss empty); defined as section attributes they move the per-sample functions of the
-    controller (its step, the float32 observer's step/reset/input and kernels, the laws'
-    steps with their tree walk, the supervisor) and the tables they read into those sections,
-    and leave the rest (init, the fixed-point observer) where it was."""
+    .bss empty); defined as section attributes they move the out-of-line functions of one sample
+    of the generated controller (its step, the float32 observer's step/reset/input and kernels,
+    the laws' steps with their tree walk) and the tables they read into those sections, and
+    leave the rest (init, the fixed-point observer, the generic entry points the generated
+    controller does not call) where it was."""
     import shutil
     from pathlib import Path
 
@@ -366,7 +367,7 @@ def test_sram_placement_macros_put_the_sample_in_their_sections(tmp_path):
              "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-O2", "-ffunction-sections", "-fdata-sections"]
     ram = ['-DEMPC_RAMFUNC=__attribute__((section(".ramfunc"),noinline))',
            '-DEMPC_RAMDATA=__attribute__((section(".ramdata")))']
-    where = {}   # (build, symbol) -> section
+    where = {}   # (build, object, symbol) -> section
     for tag, extra in (("flash", []), ("ram", ram)):
         for src in sorted(gen.glob("*.c")):
             obj = tmp_path / f"{src.stem}_{tag}.o"
@@ -382,17 +383,30 @@ def test_sram_placement_macros_put_the_sample_in_their_sections(tmp_path):
             for ln in syms.splitlines():
                 parts = ln.split()
                 if len(parts) >= 6 and parts[-3].startswith("."):
-                    where[(tag, parts[-1])] = parts[-3]
-    for f in ("nutrunner_step", "empc_ctl_step", "empc_supervisor_select", "empc_obs_step_f32",
-              "empc_obs_reset_f32", "empc_obs_input_f32", "nutrunner_obs_step_f32", "cm2_rows7", "cm_rows5",
-              "nutrunner_tightening_law_step_f32", "nutrunner_shutoff_law_step_f32"):
-        assert where[("ram", f)] == ".ramfunc" and where[("flash", f)].startswith(".text"), f
-    for f in ("empc_obs_init_f32", "empc_obs_step_q31", "nutrunner_obs_step_q31", "nutrunner_init"):
-        assert where[("ram", f)].startswith(".text"), f
-    for d in ("nutrunner_obs_f32_table", "nutrunner_obs_m1_M_f32", "nutrunner_obs_m1_CD_f32",
-              "nutrunner_ctl", "nutrunner_tightening_law_f32_plane", "nutrunner_tightening_law_node_jump"):
-        assert where[("ram", d)] == ".ramdata" and where[("flash", d)].startswith(".rodata"), d
-    assert where[("ram", "nutrunner_obs_m1_step_coef")].startswith(".rodata")   # fixed point: flash
+                    where[(tag, src.stem, parts[-1])] = parts[-3]
+
+    def sec(tag, obj, prefix):
+        found = {v for (t, o, n), v in where.items() if t == tag and o == obj and n.split(".")[0] == prefix}
+        assert len(found) == 1, (tag, obj, prefix, found)
+        return found.pop()
+
+    for obj, f in (("nutrunner", "nutrunner_step"), ("nutrunner_obs", "nutrunner_obs_step_f32"),
+                   ("nutrunner_obs", "nutrunner_obs_reset_f32"), ("nutrunner_obs", "nutrunner_obs_input_f32"),
+                   ("nutrunner_obs", "cm2_rows7"), ("nutrunner_obs", "apply_reset_f32"),
+                   ("nutrunner_tightening_law", "nutrunner_tightening_law_step_f32"),
+                   ("nutrunner_shutoff_law", "nutrunner_shutoff_law_step_f32")):
+        assert sec("ram", obj, f) == ".ramfunc" and sec("flash", obj, f).startswith(".text"), f
+    for obj, f in (("empc_obs_f32", "empc_obs_init_f32"), ("empc_obs_f32", "empc_obs_step_f32"),
+                   ("empc_obs_f32", "cm2_rows7"), ("empc_controller", "empc_ctl_step"),
+                   ("empc_supervisor", "empc_supervisor_select"), ("empc_obs_q31", "empc_obs_step_q31"),
+                   ("nutrunner_obs", "nutrunner_obs_step_q31"), ("nutrunner", "nutrunner_init")):
+        assert sec("ram", obj, f).startswith(".text"), f
+    for obj, d in (("nutrunner_obs", "nutrunner_obs_f32_table"), ("nutrunner_obs", "nutrunner_obs_m1_M_f32"),
+                   ("nutrunner_obs", "nutrunner_obs_m1_CD_f32"), ("nutrunner", "nutrunner_ctl"),
+                   ("nutrunner_tightening_law", "nutrunner_tightening_law_f32_plane"),
+                   ("nutrunner_tightening_law", "nutrunner_tightening_law_node_jump")):
+        assert sec("ram", obj, d) == ".ramdata" and sec("flash", obj, d).startswith(".rodata"), d
+    assert sec("ram", "nutrunner_obs", "nutrunner_obs_m1_step_coef").startswith(".rodata")   # fixed point
 
 
 @pytest.mark.parametrize("variant", ["q31", "f32"])

@@ -144,7 +144,7 @@ static inline uint32_t op_offset(uint32_t nx, uint32_t nu, uint32_t len)
 
 /* x_out = Phi^L x + sum_{i<L} Phi^(L-1-i) (Gamma u_i + gamma) of mode m, as the one operator
  * [P_L W_L] [x; u_0; ...; u_(L-1)] + c_L (column-major, see empc_obs_mode_f32_t). 1 <= L <= dd. */
-static EMPC_NOINLINE EMPC_RAMFUNC void segment_f32(const uint32_t nu, const empc_obs_mode_f32_t *m,
+static EMPC_NOINLINE EMPC_OBS_HOT_ void segment_f32(const uint32_t nu, const empc_obs_mode_f32_t *m,
                                                    uint32_t len, const float *x, const float *u,
                                                    float *out)
 {
@@ -181,7 +181,7 @@ static EMPC_INLINE void segment2_f32(const empc_obs_dims_t D, const empc_obs_mod
  * not alias x or e, except xo == x with in_place when the operator allows it (op.in_place,
  * see empc_sparse_f32_t): then the last n_same x copies, each of its own row, are skipped. The
  * indices are the generator's (see empc_sparse_f32_t). */
-static EMPC_NOINLINE EMPC_RAMFUNC uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
+static EMPC_NOINLINE EMPC_OBS_HOT_ uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
                                float *xo, float *tmp, int in_place)
 {
     const empc_obs_reset_f32_t *rs = &t->resets[r];
@@ -236,7 +236,7 @@ static inline int is_finite_f32(float v)
 
 /* en += O_j [xc; u] + o_j on the offset channels of reset rs (only the nonzero coefficients of
  * O_j are stored; the constant is added when it is not zero) */
-static EMPC_NOINLINE EMPC_RAMFUNC void window_offsets_f32(const empc_obs_reset_f32_t *rs, uint32_t ns, uint32_t j,
+static EMPC_NOINLINE EMPC_OBS_HOT_ void window_offsets_f32(const empc_obs_reset_f32_t *rs, uint32_t ns, uint32_t j,
                                const float *xc, const float *ub, float *en)
 {
     const uint8_t *n = rs->goff_n;
@@ -470,7 +470,7 @@ static EMPC_INLINE empc_status_t empc_obs_reset_f32_p(const empc_obs_f32_table_t
  * xp = Phi xc + Gamma u_{k-d} + gamma (the one-step operator), then the reset tagged after
  * u_{k-d}; the step may have computed either (h->cached). Kept out of input() (GCC would inline
  * a static function called once) so that the common path stays short. */
-static EMPC_NOINLINE EMPC_RAMFUNC void delayed_step_f32(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem)
+static EMPC_NOINLINE EMPC_OBS_HOT_ void delayed_step_f32(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem)
 {
     const float *ub = mem + D.ub;
     float *e = mem + D.e;

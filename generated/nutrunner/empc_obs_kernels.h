@@ -22,6 +22,13 @@
 #define EMPC_INLINE inline
 #endif
 
+/* The placement of the kernels and helpers: EMPC_RAMFUNC (empc_types.h) in the generated glue,
+ * which runs the sample; empc_obs_f32.c, whose generic copy the generated controller does not
+ * call, defines it empty first so that its copy stays in flash. */
+#ifndef EMPC_OBS_HOT_
+#define EMPC_OBS_HOT_ EMPC_RAMFUNC
+#endif
+
 /* tag[j] = tag[j + 1] for j < n, ascending (as copy_f32) */
 static inline void shift_tags(int8_t *tag, uint32_t n)
 {
@@ -190,7 +197,7 @@ static inline void copy_f32(float *dst, const float *src, uint32_t n)
 /* rows 0 .. K-1 of a block (M, c, out already offset to the block's first row; ld = the
  * operator's row count, the column stride); c may be NULL, b is not read when nb = 0 */
 #define EMPC_CM_KERNEL(NAME, K)                                                             \
-    static EMPC_NOINLINE EMPC_RAMFUNC void NAME(const float *M, uint32_t ld, const float *a,   \
+    static EMPC_NOINLINE EMPC_OBS_HOT_ void NAME(const float *M, uint32_t ld, const float *a,   \
                                                 uint32_t na, const float *b, uint32_t nb,   \
                                                 const float *c, float *out)                 \
     {                                                                                       \
@@ -251,7 +258,7 @@ static EMPC_INLINE void cm_rows(uint32_t n, const float *M, uint32_t ld, const f
 }
 
 /* rows in blocks of 8 and the rest (n > 8) */
-static EMPC_NOINLINE EMPC_RAMFUNC void cm_blocks(uint32_t n, const float *M, const float *a, uint32_t na,
+static EMPC_NOINLINE EMPC_OBS_HOT_ void cm_blocks(uint32_t n, const float *M, const float *a, uint32_t na,
                                     const float *b, uint32_t nb, const float *c, float *out)
 {
     uint32_t i = 0u;
@@ -308,7 +315,7 @@ typedef struct {
 
 /* rows 0 .. K-1 of both operators (pointers of the job offset by i) */
 #define EMPC_CM2_KERNEL(NAME, K)                                                            \
-    static EMPC_NOINLINE EMPC_RAMFUNC void NAME(const cm2_job_t *jb, uint32_t i, uint32_t ld,  \
+    static EMPC_NOINLINE EMPC_OBS_HOT_ void NAME(const cm2_job_t *jb, uint32_t i, uint32_t ld,  \
                                                 const float *a, uint32_t na, const float *b) \
     {                                                                                       \
         const float *M = jb->A + i;                                                         \

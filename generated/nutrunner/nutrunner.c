@@ -84,7 +84,8 @@ EMPC_RAMFUNC empc_status_t nutrunner_step(nutrunner_state_t *s, const nutrunner_
     if (s == 0 || y == 0 || u == 0) {
         return EMPC_STATUS_BAD_ARG;
     }
-    st = empc_ctl_step(&nutrunner_ctl, &s->ctl, &s->obs, y->y, u->u);
+    /* the runtime's sample on this controller's constant tables (empc_controller.h) */
+    st = empc_ctl_step_p(&nutrunner_ctl, &s->ctl, &s->obs, y->y, u->u);
     u->phase = s->ctl.phase;
     u->law_index = s->ctl.law_index;
     u->status = st;
