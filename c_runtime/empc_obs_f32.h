@@ -88,7 +88,8 @@ static EMPC_INLINE empc_obs_dims_t empc_obs_dims_of(const empc_obs_f32_table_t *
  * else is larger */
 #define EMPC_OBS_TAG_BAD(tag, nr) ((uint32_t)((uint32_t)((int32_t)(tag) + 1) > (nr)))
 
-static EMPC_INLINE int hdr_f32_ok(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, const empc_obs_hdr_t *h)
+static EMPC_INLINE int hdr_f32_ok(
+    const empc_obs_f32_table_t *t, const empc_obs_dims_t D, const empc_obs_hdr_t *h)
 {
     const uint32_t d = D.d;
     const uint32_t nr = t->n_resets;
@@ -144,9 +145,9 @@ static inline uint32_t op_offset(uint32_t nx, uint32_t nu, uint32_t len)
 
 /* x_out = Phi^L x + sum_{i<L} Phi^(L-1-i) (Gamma u_i + gamma) of mode m, as the one operator
  * [P_L W_L] [x; u_0; ...; u_(L-1)] + c_L (column-major, see empc_obs_mode_f32_t). 1 <= L <= dd. */
-static EMPC_NOINLINE EMPC_OBS_HOT_ void segment_f32(const uint32_t nu, const empc_obs_mode_f32_t *m,
-                                                   uint32_t len, const float *x, const float *u,
-                                                   float *out)
+static EMPC_NOINLINE EMPC_OBS_HOT_ void segment_f32(
+    const uint32_t nu, const empc_obs_mode_f32_t *m, uint32_t len, const float *x, const float *u,
+    float *out)
 {
     const uint32_t nx = m->nx;
     cm_f32(nx, m->M + op_offset(nx, nu, len), x, nx, u, len * nu,
@@ -155,8 +156,9 @@ static EMPC_NOINLINE EMPC_OBS_HOT_ void segment_f32(const uint32_t nu, const emp
 
 /* segment_f32 of len samples into out and of one sample (the delayed filter's next prior)
  * into out1, in one pass when len > 1 */
-static EMPC_INLINE void segment2_f32(const empc_obs_dims_t D, const empc_obs_mode_f32_t *m, uint32_t len,
-                         const float *x, const float *u, float *out, float *out1)
+static EMPC_INLINE void segment2_f32(
+    const empc_obs_dims_t D, const empc_obs_mode_f32_t *m, uint32_t len, const float *x,
+    const float *u, float *out, float *out1)
 {
     const uint32_t nx = m->nx;
     cm2_job_t jb;
@@ -181,8 +183,9 @@ static EMPC_INLINE void segment2_f32(const empc_obs_dims_t D, const empc_obs_mod
  * not alias x or e, except xo == x with in_place when the operator allows it (op.in_place,
  * see empc_sparse_f32_t): then the last n_same x copies, each of its own row, are skipped. The
  * indices are the generator's (see empc_sparse_f32_t). */
-static EMPC_NOINLINE EMPC_OBS_HOT_ uint8_t apply_reset_f32(const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e,
-                               float *xo, float *tmp, int in_place)
+static EMPC_NOINLINE EMPC_OBS_HOT_ uint8_t apply_reset_f32(
+    const empc_obs_f32_table_t *t, uint8_t r, const float *x, float *e, float *xo, float *tmp,
+    int in_place)
 {
     const empc_obs_reset_f32_t *rs = &t->resets[r];
     const empc_sparse_f32_t *op = &rs->op;
@@ -236,8 +239,9 @@ static inline int is_finite_f32(float v)
 
 /* en += O_j [xc; u] + o_j on the offset channels of reset rs (only the nonzero coefficients of
  * O_j are stored; the constant is added when it is not zero) */
-static EMPC_NOINLINE EMPC_OBS_HOT_ void window_offsets_f32(const empc_obs_reset_f32_t *rs, uint32_t ns, uint32_t j,
-                               const float *xc, const float *ub, float *en)
+static EMPC_NOINLINE EMPC_OBS_HOT_ void window_offsets_f32(
+    const empc_obs_reset_f32_t *rs, uint32_t ns, uint32_t j, const float *xc, const float *ub,
+    float *en)
 {
     const uint8_t *n = rs->goff_n;
     const uint8_t *col = rs->goff_col;
@@ -267,8 +271,9 @@ static EMPC_NOINLINE EMPC_OBS_HOT_ void window_offsets_f32(const empc_obs_reset_
  * xhat = G_j [xc; u] + g_j and e_now = e + O_j [xc; u] + o_j. In the same pass the delayed
  * filter's next prior into xn: before the reset (cached = 1), or for j = 0 with it (Q, and the
  * offsets: cached = 2). en holds e on entry. */
-static inline void composed_window_f32(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
-                                float *xhat, uint32_t r, uint32_t j)
+static inline void composed_window_f32(
+    const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
+    float *xhat, uint32_t r, uint32_t j)
 {
     const empc_obs_reset_f32_t *rs = &t->resets[r];
     const empc_obs_mode_f32_t *m = &t->modes[h->mode_delayed];
@@ -311,7 +316,9 @@ static inline void composed_window_f32(const empc_obs_f32_table_t *t, const empc
  * one-step operator on the same data), which it leaves in xn for input(): cached = 1; when
  * the first run is that one step (a tag after the oldest input), xn holds it with the reset
  * applied, and the offsets after it: cached = 2. */
-static inline void predict_f32(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem, float *xhat)
+static inline void predict_f32(
+    const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
+    float *xhat)
 {
     const uint32_t d = D.d;
     const uint32_t nu = D.nu;
@@ -376,8 +383,9 @@ static inline void predict_f32(const empc_obs_f32_table_t *t, const empc_obs_dim
     copy_f32(xhat, src, t->modes[q].nx);
 }
 
-static EMPC_INLINE empc_status_t empc_obs_step_f32_p(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
-                                const float *y, float *xhat)
+static EMPC_INLINE empc_status_t empc_obs_step_f32_p(
+    const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
+    const float *y, float *xhat)
 {
     const float *xp = mem;
     float *xc = mem + D.nxm;
@@ -433,8 +441,9 @@ static EMPC_INLINE empc_status_t empc_obs_step_f32_p(const empc_obs_f32_table_t 
     return st;
 }
 
-static EMPC_INLINE empc_status_t empc_obs_reset_f32_p(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
-                                 uint8_t r, float *xhat)
+static EMPC_INLINE empc_status_t empc_obs_reset_f32_p(
+    const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
+    uint8_t r, float *xhat)
 {
     float *w2 = mem + D.w2;
     const empc_obs_reset_f32_t *rs;
@@ -470,7 +479,8 @@ static EMPC_INLINE empc_status_t empc_obs_reset_f32_p(const empc_obs_f32_table_t
  * xp = Phi xc + Gamma u_{k-d} + gamma (the one-step operator), then the reset tagged after
  * u_{k-d}; the step may have computed either (h->cached). Kept out of input() (GCC would inline
  * a static function called once) so that the common path stays short. */
-static EMPC_NOINLINE EMPC_OBS_HOT_ void delayed_step_f32(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem)
+static EMPC_NOINLINE EMPC_OBS_HOT_ void delayed_step_f32(
+    const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem)
 {
     const float *ub = mem + D.ub;
     float *e = mem + D.e;
@@ -503,8 +513,9 @@ static EMPC_NOINLINE EMPC_OBS_HOT_ void delayed_step_f32(const empc_obs_f32_tabl
     }
 }
 
-static EMPC_INLINE empc_status_t empc_obs_input_f32_p(const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
-                                 const float *u)
+static EMPC_INLINE empc_status_t empc_obs_input_f32_p(
+    const empc_obs_f32_table_t *t, const empc_obs_dims_t D, empc_obs_hdr_t *h, float *mem,
+    const float *u)
 {
     float *us = mem + D.w2 + D.nxm + D.ny; /* the sanitised input (nu values) */
     const uint32_t nu = D.nu;

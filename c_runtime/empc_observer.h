@@ -262,8 +262,9 @@ typedef struct {
 } empc_obs_f32_table_t;
 
 /** @brief Float32 variant of empc_obs_init_q31. It also checks the table once (sizes, layout,
- *  the modes' sizes, the resets' modes): a table it refuses (BAD_ARG) must not be used. The other float32 calls check only the header against the table (modes and reset
- *  tags in range), so a corrupted header is refused but the table is trusted. */
+ *  the modes' sizes, the resets' modes and the output structure's indices): a table it refuses
+ *  (BAD_ARG) must not be used. The other float32 calls check only the header against the table
+ *  (modes and reset tags in range), so a corrupted header is refused but the table is trusted. */
 empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 uint8_t mode);
 /** @brief Float32 variant of empc_obs_set_q31. */
