@@ -22,13 +22,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "empc"
 
-#: Owned by other branches for now (the bench split): left out of the checks, named here so
-#: that the exception is visible. The two compatibility modules forward old import paths used
-#: by those files and by tests/test_observer_c.py.
-PENDING = {"empc/observer/m4cost.py"}
-COMPAT = {"empc/observer/nutrunner.py", "empc/observer/scenario.py", "empc/observer/cbuild.py"}
-#: The solver's comments and its shipped benchmark problems name the reference plant
-#: (empc/mpqp is another branch's).
+#: Files left out of the checks, named here so that an exception is visible (none today).
+PENDING: set[str] = set()
+COMPAT: set[str] = set()
+#: The solver's benchmark problems include the reference plant's shipped mpQPs (empc/data),
+#: and its comments cite figures measured on them.
 OTHER_BRANCH = ("empc/mpqp/",)
 
 
@@ -308,7 +306,7 @@ def test_the_wheel_carries_templates_and_runtime_and_renders_from_them(tmp_path)
     whl = next((tmp_path / "whl").glob("empc-*.whl"))
     names = set(zipfile.ZipFile(whl).namelist())
     for n in ("empc/templates/law.h.j2", "empc/templates/controller.c.j2", "empc/c_runtime/empc_types.h",
-              "empc/c_runtime/empc_observer.c", "empc/c_runtime/host/empc_mpqp_kernel.c",
+              "empc/c_runtime/empc_obs_f32.c", "empc/c_runtime/empc_obs_kernels.h", "empc/c_runtime/host/empc_mpqp_kernel.c",
               "empc/models/nutrunner/model.py", "empc/data/nutrunner.toml"):
         assert n in names, n
     # unpacked on its own (no checkout on the path), it finds its data and renders a header

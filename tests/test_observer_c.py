@@ -13,13 +13,14 @@ import subprocess
 import numpy as np
 import pytest
 
-from empc.codegen.observer import render_observer
+from empc.codegen.observer import RUNTIME_FILES, render_observer
 from empc.observer.analysis import error_bound
-from empc.observer.cbuild import CObserver, CompilerNotFound, build_c_observer, compile_strict, find_compiler
+from empc.cosim import CObserver, build_c_observer
 from empc.observer.fixed import FixedObserver, to_q31
-from empc.observer.nutrunner import nutrunner_observer
+from empc.models.nutrunner.observer import nutrunner_observer
+from empc.models.nutrunner.observer_scenario import replay, run_nutrunner
 from empc.observer.reference import STATUS, FloatObserver
-from empc.observer.scenario import replay, run_nutrunner
+from empc.toolchain import CompilerNotFound, compile_strict, find_compiler
 
 RUNS = (
     dict(seed=11),
@@ -97,7 +98,8 @@ def test_fixed_c_is_bit_exact_with_the_python_model(replays):
 def test_float32_c_is_bit_exact_with_the_python_float32_model(replays):
     for r in replays:
         a, b = np.nan_to_num(r["x32"], nan=-1.0), np.nan_to_num(r["xc32"], nan=-1.0)
-        assert np.array_equal(a.astype(np.float32), b.astype(np.float32))
+        # the bits, so that the sign of a zero counts too
+        assert np.array_equal(a.astype(np.float32).view(np.uint32), b.astype(np.float32).view(np.uint32))
 
 
 def test_no_saturation_on_nominal_runs(replays):
@@ -296,13 +298,13 @@ def test_generated_sources_compile_strictly_at_several_levels(design, clib):
     for opt in ("-O0", "-O2", "-Os"):
         compile_strict(files, clib.out_dir, (opt,))
     # the runtime on its own (it compiles and is tested without generated code)
-    compile_strict([clib.out_dir / "empc_fixed.c", clib.out_dir / "empc_observer.c"], clib.out_dir)
+    compile_strict([clib.out_dir / n for n in ("empc_fixed.c", "empc_obs_q31.c", "empc_obs_f32.c")], clib.out_dir)
 
 
 def test_runtime_copied_verbatim_and_render_deterministic(design, clib):
     from empc.codegen.render import RUNTIME_DIR
 
-    for name in ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_observer.c"):
+    for name in RUNTIME_FILES:
         assert (clib.out_dir / name).read_bytes() == (RUNTIME_DIR / name).read_bytes()
     a = render_observer(design)
     b = render_observer(nutrunner_observer())
@@ -346,6 +348,66 @@ def test_cross_compiles_for_cortex_m_without_ram_globals(clib, tmp_path):
             text, data, bss = (int(v) for v in out.splitlines()[1].split()[:3])
             assert data == 0 and bss == 0, (src.name, flags, out)
             assert text > 0
+
+
+def test_sram_placement_macros_put_the_sample_in_their_sections(tmp_path):
+    """EMPC_RAMFUNC / EMPC_RAMDATA (empc_types.h): empty by default (no such sections, .data and
+    .bss empty); defined as section attributes they move the out-of-line functions of one sample
+    of the generated controller (its step, the float32 observer's step/reset/input and kernels,
+    the laws' steps with their tree walk) and the tables they read into those sections, and
+    leave the rest (init, the fixed-point observer, the generic entry points the generated
+    controller does not call) where it was."""
+    import shutil
+    from pathlib import Path
+
+    cc, objdump = shutil.which("arm-none-eabi-gcc"), shutil.which("arm-none-eabi-objdump")
+    if cc is None or objdump is None:
+        pytest.fail("arm-none-eabi-gcc/-objdump not found: the target build cannot be checked")
+    gen = Path(__file__).resolve().parents[1] / "generated" / "nutrunner"
+    flags = ["-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-mcpu=cortex-m4", "-mthumb",
+             "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-O2", "-ffunction-sections", "-fdata-sections"]
+    ram = ['-DEMPC_RAMFUNC=__attribute__((section(".ramfunc"),noinline))',
+           '-DEMPC_RAMDATA=__attribute__((section(".ramdata")))']
+    where = {}   # (build, object, symbol) -> section
+    for tag, extra in (("flash", []), ("ram", ram)):
+        for src in sorted(gen.glob("*.c")):
+            obj = tmp_path / f"{src.stem}_{tag}.o"
+            res = subprocess.run([cc, *flags, *extra, "-I", str(gen), "-c", str(src), "-o", str(obj)],
+                                 capture_output=True, text=True)
+            assert res.returncode == 0, (tag, src.name, res.stderr)
+            hdr = subprocess.run([objdump, "-h", str(obj)], capture_output=True, text=True, check=True).stdout
+            secs = {ln.split()[1]: int(ln.split()[2], 16) for ln in hdr.splitlines() if ln.strip()[:1].isdigit()}
+            assert sum(v for k, v in secs.items() if k.startswith((".data", ".bss"))) == 0, (tag, src.name)
+            if tag == "flash":
+                assert ".ramfunc" not in secs and ".ramdata" not in secs, src.name
+            syms = subprocess.run([objdump, "-t", str(obj)], capture_output=True, text=True, check=True).stdout
+            for ln in syms.splitlines():
+                parts = ln.split()
+                if len(parts) >= 6 and parts[-3].startswith("."):
+                    where[(tag, src.stem, parts[-1])] = parts[-3]
+
+    def sec(tag, obj, prefix):
+        found = {v for (t, o, n), v in where.items() if t == tag and o == obj and n.split(".")[0] == prefix}
+        assert len(found) == 1, (tag, obj, prefix, found)
+        return found.pop()
+
+    for obj, f in (("nutrunner", "nutrunner_step"), ("nutrunner_obs", "nutrunner_obs_step_f32"),
+                   ("nutrunner_obs", "nutrunner_obs_reset_f32"), ("nutrunner_obs", "nutrunner_obs_input_f32"),
+                   ("nutrunner_obs", "cm2_rows7"), ("nutrunner_obs", "apply_reset_f32"),
+                   ("nutrunner_tightening_law", "nutrunner_tightening_law_step_f32"),
+                   ("nutrunner_shutoff_law", "nutrunner_shutoff_law_step_f32")):
+        assert sec("ram", obj, f) == ".ramfunc" and sec("flash", obj, f).startswith(".text"), f
+    for obj, f in (("empc_obs_f32", "empc_obs_init_f32"), ("empc_obs_f32", "empc_obs_step_f32"),
+                   ("empc_obs_f32", "cm2_rows7"), ("empc_controller", "empc_ctl_step"),
+                   ("empc_supervisor", "empc_supervisor_select"), ("empc_obs_q31", "empc_obs_step_q31"),
+                   ("nutrunner_obs", "nutrunner_obs_step_q31"), ("nutrunner", "nutrunner_init")):
+        assert sec("ram", obj, f).startswith(".text"), f
+    for obj, d in (("nutrunner_obs", "nutrunner_obs_f32_table"), ("nutrunner_obs", "nutrunner_obs_m1_M_f32"),
+                   ("nutrunner_obs", "nutrunner_obs_m1_CD_f32"), ("nutrunner", "nutrunner_ctl"),
+                   ("nutrunner_tightening_law", "nutrunner_tightening_law_f32_plane"),
+                   ("nutrunner_tightening_law", "nutrunner_tightening_law_node_jump")):
+        assert sec("ram", obj, d) == ".ramdata" and sec("flash", obj, d).startswith(".rodata"), d
+    assert sec("ram", "nutrunner_obs", "nutrunner_obs_m1_step_coef").startswith(".rodata")   # fixed point
 
 
 @pytest.mark.parametrize("variant", ["q31", "f32"])

@@ -197,9 +197,19 @@ typedef struct {
     uint8_t nx;
     const float *M;        /**< delay operators, column-major */
     const float *c;        /**< dd x nx: c_1 ... c_dd, or NULL when gamma = 0 */
-    const float *CD;       /**< yhat = [C D][x; u], ny x (nx + nd) */
+    const float *CD;       /**< the output block: yhat rows cd_r0 .. cd_r0+cd_n-1 =
+                                [C D] restricted to those rows and the x columns
+                                cd_c0 .. cd_c0+cd_nc-1 (and all nd columns of D),
+                                cd_n x (cd_nc + nd); NULL when cd_n = 0 */
     uint8_t nd;            /**< D columns stored: nu, or 0 when D = 0 */
     const float *L;        /**< gain, nx x ny */
+    uint8_t cd_r0;         /**< first row of the output block */
+    uint8_t cd_n;          /**< its rows (0: every channel is a pick) */
+    uint8_t cd_c0;         /**< its first x column */
+    uint8_t cd_nc;         /**< its x columns (>= 1 when cd_n > 0) */
+    uint8_t n_pick;        /**< channels outside the block: each reads one state with
+                                coefficient 1 (a measured state), yhat_j = x_i exactly */
+    const uint8_t *pick;   /**< 2 n_pick: (channel j, state i) pairs */
 } empc_obs_mode_f32_t;
 
 /** One reset, float32, on (x, e) (nx_source and ny inputs): one sparse operator
@@ -252,8 +262,9 @@ typedef struct {
 } empc_obs_f32_table_t;
 
 /** @brief Float32 variant of empc_obs_init_q31. It also checks the table once (sizes, layout,
- *  the modes' sizes, the resets' modes): a table it refuses (BAD_ARG) must not be used. The other float32 calls check only the header against the table (modes and reset
- *  tags in range), so a corrupted header is refused but the table is trusted. */
+ *  the modes' sizes, the resets' modes and the output structure's indices): a table it refuses
+ *  (BAD_ARG) must not be used. The other float32 calls check only the header against the table
+ *  (modes and reset tags in range), so a corrupted header is refused but the table is trusted. */
 empc_status_t empc_obs_init_f32(const empc_obs_f32_table_t *t, empc_obs_hdr_t *h, float *mem,
                                 uint8_t mode);
 /** @brief Float32 variant of empc_obs_set_q31. */

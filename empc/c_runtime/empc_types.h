@@ -9,15 +9,6 @@
 
 #include <stdint.h>
 
-/** Placement of hot functions and tables (e.g. into SRAM through a linker section); empty
- *  by default. Defined on the compiler's command line by a build that places them. */
-#ifndef EMPC_RAMFUNC
-#define EMPC_RAMFUNC
-#endif
-#ifndef EMPC_RAMDATA
-#define EMPC_RAMDATA
-#endif
-
 /** Q1.15 fraction: value = q15 / 2^15, range [-1, 1). */
 typedef int16_t q15_t;
 /** Q1.31 fraction: value = q31 / 2^31, range [-1, 1). empc scales each signal by its own
@@ -41,6 +32,29 @@ enum {
     EMPC_STATUS_CLAMPED      = 1 << 5, /**< a parameter was clamped to its box */
     EMPC_STATUS_FALLBACK     = 1 << 6  /**< a fallback law/output was used */
 };
+
+/**
+ * @name SRAM placement of the per-sample code and tables
+ * Empty by default (code and tables stay where the toolchain puts them: flash). A target whose
+ * flash has wait states can run the sample from SRAM: compile with, e.g.,
+ *   -DEMPC_RAMFUNC='__attribute__((section(".ramfunc"),noinline))'
+ *   -DEMPC_RAMDATA='__attribute__((section(".ramdata")))'
+ * and place the output sections .ramfunc and .ramdata in SRAM in the linker script (loaded from
+ * flash by the startup code, as .data is). EMPC_RAMFUNC marks the out-of-line functions of one
+ * sample of a generated controller (its step with the supervisor inlined, the observer's
+ * step/reset/input with its kernels, each law step with its tree walk); EMPC_RAMDATA the tables
+ * they read (law, observer float32, controller). The generic entry points that a generated
+ * controller does not call (empc_ctl_step, empc_supervisor_select, empc_obs_*_f32) stay in
+ * flash. Never mark an always_inline function.
+ * @{
+ */
+#ifndef EMPC_RAMFUNC
+#define EMPC_RAMFUNC
+#endif
+#ifndef EMPC_RAMDATA
+#define EMPC_RAMDATA
+#endif
+/** @} */
 
 /** Largest magnitude of a saturated q31_t (saturation is symmetric). */
 #define EMPC_Q31_MAX ((q31_t)0x7FFFFFFF)

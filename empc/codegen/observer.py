@@ -7,9 +7,10 @@ Output files (for observer name ``obs``):
   ``obs_init_{q31,f32}``, ``obs_set_*``, ``obs_step_*``, ``obs_reset_*``, ``obs_input_*``, ``obs_offset_*``,
   ``obs_mode_*``;
 * ``obs.c`` — the ``static const`` tables (fixed-width types) and the glue calling
-  ``c_runtime/empc_observer.c``;
-* the runtime files ``empc_types.h``, ``empc_fixed.{h,c}``, ``empc_observer.{h,c}``, copied
-  verbatim.
+  observer runtime (``c_runtime/empc_obs_f32.c``, ``c_runtime/empc_obs_q31.c``);
+* the runtime files ``empc_types.h``, ``empc_fixed.{h,c}``, ``empc_observer.h`` (the API),
+  ``empc_obs_layout.h``, ``empc_obs_kernels.h``, ``empc_obs_f32.h`` (internal), ``empc_obs_q31.c``,
+  ``empc_obs_f32.c``, copied verbatim.
 
 Every decision (Q-formats, shifts, layout) is made in Python; the templates only print.
 """
@@ -23,14 +24,15 @@ import numpy as np
 
 from ..observer.design import ObserverDesign
 from ..observer.fixed import AffineQ31, FixedTables, quantise_design
-from ..observer.reference import delay_operators, reset_rows, tagged_window_operators
+from ..observer.reference import delay_operators, output_rows, reset_rows, tagged_window_operators
 from ..runtime import runtime_cdef
 from ..toolchain import header_cdef
 from .render import banner, c_float32, c_ident, c_int, environment, runtime_sources, write_directory
 
 __all__ = ["RUNTIME_FILES", "render_observer", "generate_observer", "observer_cdef", "mem_len"]
 
-RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_observer.c")
+RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_observer.h", "empc_obs_layout.h",
+                 "empc_obs_kernels.h", "empc_obs_f32.h", "empc_obs_q31.c", "empc_obs_f32.c")
 
 
 def mem_len(design: ObserverDesign) -> int:
@@ -45,7 +47,7 @@ def off_now(design: ObserverDesign) -> int:
 
 
 def layout(design: ObserverDesign) -> dict:
-    """Offsets of the memory array's parts (``obs_layout`` in ``c_runtime/empc_observer.c``;
+    """Offsets of the memory array's parts (``obs_layout`` in ``c_runtime/empc_obs_layout.h``;
     the float table carries them, ``empc_obs_layout_t``): ``xp`` at 0, ``xc`` at ``nx_max``."""
     nx, ny, nu, d = design.nx_max, design.ny, design.m, design.d
     ub = 2 * nx
@@ -173,10 +175,18 @@ def _context(design: ObserverDesign, tab: FixedTables) -> dict:
             farrays.append(dict(ctype="float32_t", name=f"{pre}_c_f32",
                                 values=[float(v) for v in np.ravel(cw)], fmt="f32"))
         nd = design.m if np.any(md.D.astype(np.float32) != 0) else 0
-        farrays.append(dict(ctype="float32_t", name=f"{pre}_CD_f32", fmt="f32",
-                            values=[float(v) for v in _colmajor(np.hstack([md.C, md.D[:, :nd]]))]))
-        fm_["CD"] = f"{pre}_CD_f32"
-        fm_["nd"] = nd
+        # the output operator: measured states copied, the other rows one block (output_rows)
+        picks, r0, r1, c0, c1 = output_rows(md.C, md.D, np.float32)
+        fm_.update(CD="0", nd=nd, cd_r0=r0, cd_n=r1 - r0, cd_c0=c0, cd_nc=c1 - c0, n_pick=len(picks), pick="0")
+        if r1 > r0:
+            farrays.append(dict(ctype="float32_t", name=f"{pre}_CD_f32", fmt="f32",
+                                values=[float(v) for v in _colmajor(np.hstack([md.C[r0:r1, c0:c1],
+                                                                               md.D[r0:r1, :nd]]))]))
+            fm_["CD"] = f"{pre}_CD_f32"
+        if picks:
+            fm_["pick"] = f"{pre}_pick"
+            farrays.append(dict(ctype="uint8_t", name=f"{pre}_pick", fmt="u8",
+                                values=[int(v) for p in picks for v in p]))
         farrays.append(dict(ctype="float32_t", name=f"{pre}_L_f32", values=[float(v) for v in _colmajor(md.L)],
                             fmt="f32"))
         fm_["L"] = f"{pre}_L_f32"

@@ -5,7 +5,7 @@
  */
 #include "nutrunner_tightening_law.h"
 
-static const uint16_t nutrunner_tightening_law_node_index[1927] = {
+static const uint16_t nutrunner_tightening_law_node_index[1927] EMPC_RAMDATA = {
     0u, 1u, 2u, 3u, 4u, 5u,
     6u, 7u, 7u, 8u, 9u, 10u,
     11u, 12u, 13u, 14u, 15u, 16u,
@@ -330,7 +330,7 @@ static const uint16_t nutrunner_tightening_law_node_index[1927] = {
     6u
 };
 
-static const uint16_t nutrunner_tightening_law_node_jump[1927] = {
+static const uint16_t nutrunner_tightening_law_node_jump[1927] EMPC_RAMDATA = {
     1u, 2u, 3u, 4u, 5u, 6u,
     7u, 8u, 9u, 10u, 11u, 12u,
     13u, 14u, 15u, 16u, 17u, 18u,
@@ -655,29 +655,29 @@ static const uint16_t nutrunner_tightening_law_node_jump[1927] = {
     0u
 };
 
-static const float32_t nutrunner_tightening_law_f32_theta_min[9] = {
+static const float32_t nutrunner_tightening_law_f32_theta_min[9] EMPC_RAMDATA = {
     -80.0f, -11.0f, -600.0f, -0.100000001f, -20.0f, -0.100000001f,
     -5.0f, -80.0f, 10.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_theta_max[9] = {
+static const float32_t nutrunner_tightening_law_f32_theta_max[9] EMPC_RAMDATA = {
     80.0f, 66.0f, 6050.0f, 1.0f, 120.0f, 0.100000001f,
     5.0f, 80.0f, 55.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_u_min[1] = {
+static const float32_t nutrunner_tightening_law_f32_u_min[1] EMPC_RAMDATA = {
     -80.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_u_max[1] = {
+static const float32_t nutrunner_tightening_law_f32_u_max[1] EMPC_RAMDATA = {
     80.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_u_safe[1] = {
+static const float32_t nutrunner_tightening_law_f32_u_safe[1] EMPC_RAMDATA = {
     0.0f
 };
 
-static const float32_t nutrunner_tightening_law_f32_plane[2860] = {
+static const float32_t nutrunner_tightening_law_f32_plane[2860] EMPC_RAMDATA = {
     6.32002484e-05f, 0.0188098196f, 9.91053239e-05f, 0.367357016f, 3.73716466e-06f, -1.03442037f,
     -0.00545587577f, 4.65027988e-05f, -0.0249314178f, 0.00524608791f, 0.000165494042f, 0.000507235411f,
     0.000245974108f, -1.03789282f, 6.04311936e-06f, -0.0154509544f, -0.0136820152f, 0.0f,
@@ -1157,7 +1157,7 @@ static const float32_t nutrunner_tightening_law_f32_plane[2860] = {
     0.00305270031f, 5.63892536e-05f, 0.0102765411f, 1.98110032f
 };
 
-static const float32_t nutrunner_tightening_law_f32_feas[50] = {
+static const float32_t nutrunner_tightening_law_f32_feas[50] EMPC_RAMDATA = {
     0.0f, 0.0187144f, 7.59718532e-05f, -1.02929199f, -0.00417845184f, -1.02929199f,
     -0.00417845137f, 0.0f, 0.0f, 0.111426383f, 0.0f, -0.0187144f,
     -7.59718532e-05f, 1.02929199f, 0.00417845184f, 1.02929199f, 0.00417845137f, 0.0f,
@@ -1169,7 +1169,7 @@ static const float32_t nutrunner_tightening_law_f32_feas[50] = {
     0.0f, 1.82605493f
 };
 
-static const float32_t nutrunner_tightening_law_f32_law[670] = {
+static const float32_t nutrunner_tightening_law_f32_law[670] EMPC_RAMDATA = {
     -0.134648323f, -31.8749466f, -0.209004328f, -494.608154f, -0.00741696358f, 1752.29602f,
     11.5256729f, 0.387432337f, 40.9694901f, -325.247101f, -0.640395164f, -89.5020905f,
     -0.976100683f, 436.491638f, -0.0300855637f, 4897.31738f, 54.0247993f, 0.00133347511f,
@@ -1284,7 +1284,7 @@ static const float32_t nutrunner_tightening_law_f32_law[670] = {
     -0.977533102f, 2.23517418e-07f, -1.50343072f, 116.432159f
 };
 
-static const float32_t nutrunner_tightening_law_f32_law_center[603] = {
+static const float32_t nutrunner_tightening_law_f32_law_center[603] EMPC_RAMDATA = {
     0.0f, 27.5f, 2725.0f, 0.449996948f, 50.0f, 0.0f,
     0.0f, 0.0f, 32.5f, 0.0f, 10.0009766f, 4739.875f,
     0.156036377f, 73.6875f, 0.0f, 0.0f, 0.0f, 32.5f,
@@ -1388,7 +1388,7 @@ static const float32_t nutrunner_tightening_law_f32_law_center[603] = {
     0.0f, 0.0f, 47.581543f
 };
 
-static const empc_law_f32_t nutrunner_tightening_law_f32 = {
+static const empc_law_f32_t nutrunner_tightening_law_f32 EMPC_RAMDATA = {
     9u, 1u, 1927u, 286u, 67u, 5u,
     nutrunner_tightening_law_f32_theta_min,
     nutrunner_tightening_law_f32_theta_max,
@@ -1403,7 +1403,7 @@ static const empc_law_f32_t nutrunner_tightening_law_f32 = {
     nutrunner_tightening_law_node_jump
 };
 
-empc_status_t nutrunner_tightening_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
+EMPC_RAMFUNC empc_status_t nutrunner_tightening_law_step_f32(const float32_t *theta, float32_t *u, uint16_t *law_index)
 {
     float32_t theta_c[NUTRUNNER_TIGHTENING_LAW_N_PARAM];
     /* the node arrays were checked by the generator: the walk skips the index tests */

@@ -1,4 +1,4 @@
-"""Cortex-M4 cost of the float observer per call and function (``python -m empc.observer.m4cost``).
+"""Cortex-M4 cost of the float observer per call and function (``python -m empc.models.nutrunner.m4cost``).
 
 The nutrunner observer and the runtime are cross-compiled with the flags of ``empc bench``
 (:data:`empc.bench.M4_FLAGS`, :data:`~empc.bench.TARGET_OPT`) and driven under qemu through a
@@ -8,7 +8,7 @@ bench's Cortex-M4 model (:func:`empc.bench.cycles_of`, high end). Printed per sa
 (no tag, a reset requested, a tag inside the delay window, the tag after the oldest input):
 the cycles of step, reset and input, and per function instructions and cycles. Needs
 arm-none-eabi-gcc and qemu-system-arm (as ``empc bench``). Usage:
-``python -m empc.observer.m4cost [WORKDIR]``.
+``python -m empc.models.nutrunner.m4cost [WORKDIR]``.
 """
 
 from __future__ import annotations
@@ -71,9 +71,9 @@ SAMPLES = (("no tag in the window", 5), ("a reset requested", 10), ("a tag insid
 def measure(workdir: Path) -> dict:
     """Build, run and price; returns ``{label: {"calls": {call: cycles}, "functions": {f: (ins, cyc)}}}``
     and ``"flash"``: the text bytes of the runtime and of the generated observer objects."""
-    from .. import bench as b
-    from ..codegen.observer import generate_observer
-    from .nutrunner import nutrunner_observer
+    from ... import bench as b
+    from ...codegen.observer import generate_observer
+    from .observer import nutrunner_observer
 
     workdir.mkdir(parents=True, exist_ok=True)
     gen = workdir / "gen"
@@ -86,7 +86,7 @@ def measure(workdir: Path) -> dict:
     inc = [gen, workdir]
     objs = {o: "h" for o in b.compile_arm(tools, [workdir / "m4cost_main.c", workdir / "startup.c"], workdir,
                                           inc, flags, None)}
-    objs.update({o: "o" for o in b.compile_arm(tools, [gen / "empc_observer.c", gen / "nutrunner_obs.c"], workdir,
+    objs.update({o: "o" for o in b.compile_arm(tools, [gen / "empc_obs_q31.c", gen / "empc_obs_f32.c", gen / "nutrunner_obs.c"], workdir,
                                                inc, flags, None)})
     elf = workdir / "m4cost.elf"
     b.link_arm(tools, list(objs), elf, workdir / "an386.ld", None)
