@@ -1,9 +1,10 @@
 """Command-line interface: a thin layer over the Python API.
 
 ``empc build [CONFIG] [-o DIR]``
-``empc report [CONFIG] [-o DIR] [--seeds N] [--bench JSON]``
+``empc report [CONFIG] [-o DIR] [--seeds N] [--bench JSON] [--capability JSON]``
 ``empc bench [CONFIG] --json PATH [--clock-mhz 168] [--quick]``
 ``empc simulate [CONFIG] --scenario NAME --json PATH --plot PATH``
+``empc capability [CONFIG] --json PATH [--runs 25] [--seed N] [--targets 25,50]``
 """
 
 from __future__ import annotations
@@ -138,6 +139,14 @@ def _cmd_report(args: argparse.Namespace) -> int:
             bench = _json.loads(Path(args.bench).read_text())
         except (OSError, ValueError) as exc:
             raise ValueError(f"--bench: cannot read {args.bench!r}: {exc}") from None
+    cap = None
+    if args.capability:
+        try:
+            cap = _json.loads(Path(args.capability).read_text())
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--capability: cannot read {args.capability!r}: {exc}") from None
+        from .models.nutrunner.report import check_capability_doc
+        check_capability_doc(cap)   # before the long campaign, not after it
     out = Path(args.output) if args.output else Path("report")
     with tempfile.TemporaryDirectory() as tmp:
         try:
@@ -145,11 +154,62 @@ def _cmd_report(args: argparse.Namespace) -> int:
         except BuildError as exc:
             print(f"empc: build failed, no report written: {exc}", file=sys.stderr)
             return 1
-        camp, tables, write = pm.run_report(cfg, res, args.seeds, args.robust_seeds, tmp)
+        camp, tables, write = pm.run_report(cfg, res, args.seeds, args.robust_seeds, tmp,
+                                            **({"capability": cap} if cap is not None else {}))
         write(out, bench, f"empc report: {cfg.name}")
     print(tables(bench))
     print(f"wrote {out / 'report.html'} and {out / 'report.md'} ({camp.seconds:.0f} s of simulation)")
     return 0
+
+
+def _parse_targets(text: str) -> tuple[float, ...]:
+    """``"25,50"`` -> ``(25.0, 50.0)``; an error names ``--targets`` and the bad value."""
+    out = []
+    for part in text.split(","):
+        try:
+            v = float(part)
+        except ValueError:
+            raise ValueError(f"--targets: {part.strip()!r} is not a number (give Nm, e.g. 25,50)") from None
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"--targets: each target must be a positive finite torque in Nm, got {part.strip()!r}")
+        out.append(v)
+    if len(set(out)) != len(out):
+        raise ValueError(f"--targets: a target is repeated in {text!r}")
+    return tuple(out)
+
+
+def _cmd_capability(args: argparse.Namespace) -> int:
+    from .config import load_config
+    from .models.base import PlantModel
+
+    targets = _parse_targets(args.targets)
+    if args.runs < 2:
+        raise ValueError(f"--runs: must be ≥ 2 (Cm needs a spread), got {args.runs}")
+    out = Path(args.json)
+    if not out.parent.exists():   # before the long run, not after it
+        raise ValueError(f"--json: output folder {str(out.parent)!r} does not exist")
+    cfg = load_config(args.config)
+    pm = cfg.plant_model
+    if type(pm).run_capability is PlantModel.run_capability:
+        raise ValueError(f"{cfg.source}: plant.model = {cfg.model!r} has no capability test")
+    res = pm.run_capability(cfg, targets, args.runs, args.seed,
+                            progress=lambda m: print(f"capability: {m}", file=sys.stderr, flush=True))
+    doc = {"config": cfg.source, "config_sha256": cfg.digest, "empc_version": __version__,
+           "runs": args.runs, "targets_Nm": list(targets), **res.to_json()}
+    _write_atomic(out, (json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
+    print(res.table())
+    print(f"wrote {out} ({res.seconds:.0f} s)")
+    return 0
+
+
+def _capability_parser(sub) -> None:
+    cp = sub.add_parser("capability", help="ISO 5393-style capability test of the compiled C on joint classes")
+    cp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped reference config)")
+    cp.add_argument("--json", required=True, metavar="PATH", help="write the statistics (and every run) as JSON")
+    cp.add_argument("--runs", type=int, default=25, help="runs per joint class and target (default 25)")
+    cp.add_argument("--seed", type=int, default=0, help="seed of the stiffness draws and the noise (default 0)")
+    cp.add_argument("--targets", default="25,50", help="target torques in Nm, comma separated (default 25,50)")
+    cp.set_defaults(func=_cmd_capability)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -176,7 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--seeds", type=int, default=100, help="Monte-Carlo noise seeds (default 100)")
     rp.add_argument("--robust-seeds", type=int, default=3, help="seeds per robustness case (default 3)")
     rp.add_argument("--bench", default=None, metavar="JSON", help="empc bench output to include")
+    rp.add_argument("--capability", default=None, metavar="JSON", help="empc capability output to include")
     rp.set_defaults(func=_cmd_report)
+    _capability_parser(sub)
     from . import bench
     bench.add_parser(sub)
     return ap

@@ -30,7 +30,8 @@ from .hybrid import HybridPlant
 from .params import ParameterTable
 from .sim import Sensor
 
-__all__ = ["ConfigError", "Config", "load_config", "parse_config", "default_config_path",
+__all__ = ["ConfigError", "Config", "load_config", "parse_config", "parse_config_mapping",
+           "default_config_path",
            "parse_guard", "parse_affine_map"]
 
 
@@ -113,6 +114,12 @@ def parse_config(text: str, source: str = "<string>") -> Config:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    return parse_config_mapping(raw, source)
+
+
+def parse_config_mapping(raw: Mapping[str, Any], source: str = "<mapping>") -> Config:
+    """Validate an already parsed TOML document ``raw`` (e.g. a config's ``raw`` with a
+    parameter overridden); see :func:`load_config`."""
     digest = hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()
     _keys(raw, "", required={"plant"}, optional={"name", "description", "sampling", "sensor", "controller"})
     name = raw.get("name", "empc")

@@ -23,8 +23,8 @@ The interface, with the maths each method answers:
 * :meth:`PlantModel.state_source` — the full-state map ``sample -> x`` for the Python
   reference controller;
 * optional additions (``scenarios``, ``run_scenario``, ``metric_units``, ``plot_run``,
-  ``run_report``): a model that has none of them gives ``None``/``{}`` and the commands that
-  need them refuse it with a clear error.
+  ``run_report``, ``joint_classes``, ``run_capability``): a model that has none of them gives
+  ``None``/``{}``/``()`` and the commands that need them refuse it with a clear error.
 """
 
 from __future__ import annotations
@@ -150,7 +150,16 @@ class PlantModel:
         """Plot one run to ``path`` (PNG)."""
         raise ValueError(f"plant.model = {self.name!r}: this model has no run plot")
 
-    def run_report(self, cfg, res, seeds: int, robust_seeds: int, workdir):
+    def joint_classes(self) -> tuple:
+        """Named load classes of a capability test (``empc capability``); ``()`` when none."""
+        return ()
+
+    def run_capability(self, cfg, targets, runs: int, seed: int, progress=None):
+        """The capability test of ``cfg``'s controller: an object with ``to_json()``."""
+        raise ValueError(f"plant.model = {self.name!r}: empc capability has no test for this model")
+
+    def run_report(self, cfg, res, seeds: int, robust_seeds: int, workdir, capability=None):
         """The model's evaluation campaign of a built controller, for ``empc report``:
-        ``(campaign, markdown_tables(bench) -> str, write_report(out, bench, title))``."""
+        ``(campaign, markdown_tables(bench) -> str, write_report(out, bench, title))``;
+        ``capability`` is an ``empc capability`` JSON document whose table the report shows."""
         raise ValueError(f"plant.model = {self.name!r}: empc report has no campaign for this model")

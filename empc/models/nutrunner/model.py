@@ -78,11 +78,23 @@ class NutrunnerModel(PlantModel):
         from .plots import plot_nutrunner_run
         plot_nutrunner_run(trajectory, path, title, params.value("N"))
 
-    def run_report(self, cfg, res, seeds, robust_seeds, workdir):
-        from .campaign import run_campaign
-        from .report import markdown_tables, write_report
+    def joint_classes(self):
+        from .capability import joint_classes
+        return joint_classes()
 
+    def run_capability(self, cfg, targets, runs, seed, progress=None):
+        from .capability import run_capability
+        return run_capability(cfg, targets, runs, seed, progress=progress)
+
+    def run_report(self, cfg, res, seeds, robust_seeds, workdir, capability=None):
+        from .campaign import run_campaign
+        from .report import check_capability_doc, markdown_tables, write_report
+
+        if capability is not None:
+            check_capability_doc(capability)
         camp = run_campaign(cfg, res, seeds=seeds, robust_seeds=robust_seeds, workdir=workdir)
+        if capability is not None:
+            camp.extra["capability"] = capability
         return (camp, lambda bench: markdown_tables(camp, res.description, bench),
                 lambda out, bench, title: write_report(out, camp, res.description, cfg.params.value("N"),
                                                        bench, title))

@@ -20,7 +20,42 @@ import numpy as np
 
 from .campaign import METRICS, Campaign
 
-__all__ = ["write_report", "markdown_tables"]
+__all__ = ["write_report", "markdown_tables", "capability_table", "check_capability_doc"]
+
+#: The per-class fields of ``empc capability``'s JSON that the table shows.
+CAPABILITY_FIELDS = ("name", "target_Nm", "k_j_min", "k_j_max", "runs", "mean_Nm", "std_Nm", "Cm", "Cmk",
+                     "tolerance_pct", "loosened", "released", "release_s_max", "peak_abs_psi_rad_max")
+
+
+def check_capability_doc(doc, where: str = "--capability") -> dict:
+    """``doc`` if it is an ``empc capability`` JSON document, else ``ValueError`` naming the field."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("classes"), list) or not doc["classes"]:
+        raise ValueError(f"{where}: not an empc capability JSON (no non-empty 'classes' list)")
+    if not isinstance(doc.get("mean_shift_Nm"), (int, float)):
+        raise ValueError(f"{where}: mean_shift_Nm missing or not a number: {doc.get('mean_shift_Nm')!r}")
+    for j, c in enumerate(doc["classes"]):
+        missing = [k for k in CAPABILITY_FIELDS if not isinstance(c, dict) or k not in c]
+        if missing:
+            raise ValueError(f"{where}: classes[{j}].{missing[0]}: missing")
+    return doc
+
+
+def capability_table(doc: dict) -> str:
+    """The capability table (Markdown) of an ``empc capability`` JSON document."""
+    check_capability_doc(doc, "capability")
+    tol = doc["classes"][0]["tolerance_pct"]
+    lines = [f"## Capability (ISO 5393-style, compiled C, 1 ms delay, noise; Cm, Cmk at ±{tol:g} %)", "",
+             "| class | target [Nm] | k_j [Nm/rad] | runs | mean [Nm] | std [Nm] | Cm | Cmk | loosened | "
+             "released | slowest release [ms] | max peak ψ [rad] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in doc["classes"]:
+        rel = "—" if c["release_s_max"] is None else f"{c['release_s_max'] * 1e3:.0f}"
+        lines.append(f"| {c['name']} | {c['target_Nm']:g} | {c['k_j_min']:.1f}–{c['k_j_max']:.1f} | {c['runs']} | "
+                     f"{c['mean_Nm']:.3f} | {c['std_Nm']:.3f} | {c['Cm']:.2f} | {c['Cmk']:.2f} | "
+                     f"{c['loosened']}/{c['runs']} | {c['released']}/{c['runs']} | {rel} | "
+                     f"{c['peak_abs_psi_rad_max']:.3f} |")
+    lines += ["", f"Largest difference of class means at one target (`mean_shift_Nm`): {doc['mean_shift_Nm']:.3f} Nm."]
+    return "\n".join(lines) + "\n"
 
 _UNITS = {"final_torque_Nm": ("final torque", "Nm", 1.0), "peak_abs_psi_rad": ("peak |ψ|", "rad", 1.0),
           "joint_stop_s": ("joint stop", "ms", 1e3), "tto_s": ("TTO", "ms", 1e3),
@@ -172,6 +207,9 @@ def markdown_tables(camp: Campaign, build_desc: dict, bench: dict | None = None)
             bf = float(bench["budget_fraction"])
             verdict = "inside" if bf <= 1.0 else "OVER"
             lines += ["", f"Verdict: the worst-case step takes {bf * 100:.1f} % of the sample period — {verdict} the budget."]
+    cap = camp.extra.get("capability")
+    if cap:
+        lines += ["", capability_table(cap).rstrip("\n")]
     return "\n".join(lines) + "\n"
 
 
