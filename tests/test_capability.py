@@ -90,6 +90,11 @@ def test_medium_class_at_50_Nm_on_the_compiled_c():
         if r.released:
             assert 0.0 <= r.release_s <= res.t_final - r.joint_stop_s - cap.RELEASE_HOLD_S
             assert abs(r.i_final_A) <= 1.0
+    # the end estimate is the end phase's state vector, by name
+    for r in c.runs:
+        names = dict(r.xhat_final)
+        assert set(names) == set({p.name: p for p in cfg.controller.phases}[r.final_phase].state_names)
+        assert all(math.isfinite(v) for v in names.values())
     assert c.stats.std == pytest.approx(float(np.std([r.torque_Nm for r in c.runs], ddof=1)), rel=1e-12)
     doc = res.to_json()
     js = doc["classes"][0]

@@ -160,6 +160,7 @@ class CapabilityRun:
     loosening_bound_Nm: float
     i_final_A: float          # motor current at the end of the run
     final_phase: str          # the controller's phase at the end of the run
+    xhat_final: tuple         # ((state name, estimate), ...) of that phase at the end of the run
 
     @property
     def released(self) -> bool:
@@ -196,7 +197,8 @@ class ClassResult:
                          "joint_stop_s": _null(r.joint_stop_s), "release_s": _null(r.release_s),
                          "loosened": r.loosened, "peak_abs_psi_rad": r.peak_abs_psi_rad,
                          "min_torque_Nm": r.min_torque_Nm, "loosening_bound_Nm": r.loosening_bound_Nm,
-                         "i_final_A": r.i_final_A, "final_phase": r.final_phase}
+                         "i_final_A": r.i_final_A, "final_phase": r.final_phase,
+                         "xhat_final": dict(r.xhat_final)}
                         for r in self.runs],
         }
 
@@ -311,6 +313,7 @@ def run_capability(cfg: Config, targets: Sequence[float] = (25.0, 50.0), runs: i
             say(f"target {target:g} Nm: building the controller")
             res = build(cfg_t, root / f"{cfg_t.name}_target{k}")
             ctl = compile_controller(cfg_t, res, root)
+            states = {ph.name: ph.state_names for ph in cfg_t.controller.phases}
             for name in names:
                 jc = known[name]
                 lo, hi = jc.k_j * (1 - STIFFNESS_SPREAD), jc.k_j * (1 + STIFFNESS_SPREAD)
@@ -322,7 +325,8 @@ def run_capability(cfg: Config, targets: Sequence[float] = (25.0, 50.0), runs: i
                     p = cfg_t.params.with_values({"k_j": float(kj)}, field="capability k_j")
                     tr, m = run_mpc(cfg_t, ctl, plant_params=p, seed=int(s), t_final=t_final)
                     phase = ctl.phase_names[ctl.phase] if 0 <= ctl.phase < len(ctl.phase_names) else str(ctl.phase)
-                    rs.append(_run_record(float(kj), int(s), m, tr.t[-1], float(tr.state("i")[-1]), phase))
+                    xhat = tuple(zip(states.get(phase, ()), (float(x) for x in ctl.xhat)))
+                    rs.append(_run_record(float(kj), int(s), m, tr.t[-1], float(tr.state("i")[-1]), phase, xhat))
                     r = rs[-1]
                     say(f"{name} {target:g} Nm run {j + 1}/{runs}: k_j = {kj:.2f} Nm/rad, "
                         f"{r.torque_Nm:.3f} Nm, peak |ψ| {r.peak_abs_psi_rad:.3f} rad, "
@@ -334,9 +338,10 @@ def run_capability(cfg: Config, targets: Sequence[float] = (25.0, 50.0), runs: i
     return CapabilityResult(tuple(out), seed, t_final, time.perf_counter() - t0)
 
 
-def _run_record(k_j: float, seed: int, m: dict, t_end: float, i_final: float, phase: str) -> CapabilityRun:
+def _run_record(k_j: float, seed: int, m: dict, t_end: float, i_final: float, phase: str,
+                xhat: tuple) -> CapabilityRun:
     stop, tto = m["joint_stop_s"], m["tto_s"]
     released = math.isfinite(stop) and math.isfinite(tto) and t_end - tto >= RELEASE_HOLD_S
     return CapabilityRun(k_j, seed, m["final_torque_Nm"], stop, max(0.0, tto - stop) if released else math.nan,
                          bool(m["loosened"]), m["peak_abs_psi_rad"], m["min_torque_Nm"], m["loosening_bound_Nm"],
-                         i_final, phase)
+                         i_final, phase, xhat)
