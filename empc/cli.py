@@ -145,8 +145,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
             cap = _json.loads(Path(args.capability).read_text())
         except (OSError, ValueError) as exc:
             raise ValueError(f"--capability: cannot read {args.capability!r}: {exc}") from None
-        from .models.nutrunner.report import check_capability_doc
-        check_capability_doc(cap)   # before the long campaign, not after it
+        if type(pm).run_capability is PlantModel.run_capability:
+            raise ValueError(f"--capability: plant.model = {cfg.model!r} has no capability test")
+        # the model checks the document's fields before its campaign starts
     out = Path(args.output) if args.output else Path("report")
     with tempfile.TemporaryDirectory() as tmp:
         try:
