@@ -132,6 +132,7 @@ def test_capability_table_rows():
     (["--targets", "25,25"], "--targets: a target is repeated"),
     (["--runs", "1"], "--runs: must be ≥ 2 (Cm needs a spread), got 1"),
     (["--targets", "60"], "--targets: 60 Nm: "),
+    (["--seed", "-1"], "--seed: must be an integer ≥ 0, got -1"),
 ])
 def test_cli_errors_name_the_field_and_the_value(tmp_path, capsys, argv, message):
     out = tmp_path / "cap.json"

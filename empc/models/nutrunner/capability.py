@@ -294,6 +294,8 @@ def run_capability(cfg: Config, targets: Sequence[float] = (25.0, 50.0), runs: i
         raise ValueError(f"{cfg.source}: the config has no [controller] section to test")
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 2:
         raise ValueError(f"--runs: must be an integer ≥ 2 (Cm needs a spread), got {runs!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"--seed: must be an integer ≥ 0, got {seed!r}")
     if not (math.isfinite(t_final) and t_final > RELEASE_HOLD_S):
         raise ValueError(f"t_final: must be > {RELEASE_HOLD_S} s, got {t_final!r}")
     if not targets:
