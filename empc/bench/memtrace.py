@@ -8,6 +8,11 @@ disassembly) and one per data read from the flash region (``[0, FLASH_END)``, wh
 and ``.rodata`` live). Semihosting (``bkpt 0xab``: SYS_WRITE0, SYS_EXIT) is served by the
 hook on the breakpoint exception. :func:`trace_elf` returns the trace; its instruction count
 per call is checked against qemu's by :func:`empc.bench.run.run_bench`.
+
+Unicorn 2.1.4 computes wrong load results while a memory-read hook is installed (an ``ldrb``
+of the observer's reset code returned ``0x1f75c1``, and the run then read unmapped memory);
+2.1.1–2.1.3 run the same ELF correctly, so ``pyproject.toml`` excludes 2.1.4. The
+instruction-count cross-check against qemu is what catches such a divergence.
 """
 
 from __future__ import annotations
