@@ -93,6 +93,65 @@ def test_certificate_refuses_a_region_stored_too_large():
     assert "at θ = [" in cert["reason"]
 
 
+def test_certificate_with_lps_refuses_a_region_stored_too_large():
+    """p = 9 (no vertex enumeration): the rows go to LPs, whose optimal bases settle the
+    other rows by weak duality.  Dropping any facet of a region must still be refused."""
+    from empc.mpqp.certify import check_regions
+    from empc.mpqp.problems import nutrunner
+    from empc.mpqp.solution import CriticalRegion
+    prob = nutrunner("hp60")
+    sol = solve(prob)
+    res = check_regions(prob, sol.regions)
+    assert res["ok"] and res["lps"] > 0
+    s_ = (prob.theta_max - prob.theta_min) / 2
+    c_ = (prob.theta_max + prob.theta_min) / 2
+    order = sorted(range(len(sol)), key=lambda i: -sol.regions[i].E.shape[0])
+    tried = 0
+    for k in order[:3]:
+        r = sol.regions[k]
+        assert check_regions(prob, [r])["ok"]
+        Et, et = r.E * s_, r.e - r.E @ c_
+        box = (np.abs(Et).sum(axis=1) < 1 + 1e-12) & (np.abs(et - 1) < 1e-12)
+        for j in np.flatnonzero(~box):
+            keep = np.arange(r.E.shape[0]) != j
+            big = CriticalRegion(r.E[keep], r.e[keep], r.K, r.k, r.L, r.l, r.active, r.center, r.radius)
+            res = check_regions(prob, [big])
+            assert not res["ok"] and res["max_violation"] > 10, (k, j, res)
+            assert big.contains(res["worst_theta"]) and not r.contains(res["worst_theta"])
+            tried += 1
+    assert tried >= 20
+
+
+def test_dual_bound_is_an_upper_bound_and_tight_on_the_lp_basis():
+    """The certificate's weak-duality bound (C kernel and numpy): never below the LP's
+    maximum, equal to it (to round-off) on the LP's own optimal basis."""
+    from empc.mpqp import _ckernel, lp
+    from empc.mpqp.certify import dual_bound
+    rng = np.random.default_rng(3)
+    kern = _ckernel.load()
+    p = 7
+    tight = 0
+    for trial in range(20):
+        E = rng.normal(size=(25, p))
+        E /= np.linalg.norm(E, axis=1)[:, None]
+        E = np.vstack([E, np.eye(p), -np.eye(p)])
+        e = np.concatenate([rng.uniform(0.05, 1.0, 25), np.ones(2 * p)])
+        poly = lp.PolytopeLP(E, e)
+        D = rng.normal(size=(6, p))
+        for d in D:
+            duals = []
+            x, v = poly.max(d, duals)
+            assert x is not None
+            others = rng.choice(E.shape[0], p, replace=False)
+            for sup in ([np.flatnonzero(duals[0] > 0)] if duals else []) + [others]:
+                for k in ([kern] if kern is not None else []) + [None]:
+                    ub = dual_bound(E, e, sup, d[None, :], None, k)[0]
+                    assert ub >= v - 1e-9, (ub, v)
+                    if sup is not others and abs(ub - v) < 1e-9:
+                        tight += 1
+    assert tight >= 100        # 120 LPs, each bound by its basis twice (C, numpy) or once
+
+
 def test_unresolved_facets_make_the_partition_uncertified():
     from empc.mpqp.solver import _certificate
     prob = double_integrator(4)

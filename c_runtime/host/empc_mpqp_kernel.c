@@ -397,3 +397,95 @@ int empc_mpqp_covers(int m, int p, int lda, const double *E, const double *e, co
     }
     return 1;
 }
+
+/* Upper bounds by weak duality (empc.mpqp.certify.dual_bound, the reference):
+ * for the polytope {t : E t <= e} inside the box [-1, 1]^p, a basis S (ns row
+ * indices sup, ns <= p) and the nd objectives d = D[drows[q]] (rows of D, leading
+ * dimension ldd),
+ *
+ *   y  = max(0, (E_S E_S^T)^-1 E_S d)       (least squares, Cholesky of the Gram matrix)
+ *   r  = E_S^T y - d
+ *   ub = e_S.y + |r|_1 + 1e-14 (|e_S|.y + sum_i y_i |E_i|_1) + 1e-12
+ *
+ * and max d.t <= ub on the polytope for every y >= 0 (d.t = y.(E_S t) - r.t and
+ * |t_j| <= 1).  Returns 0, or -1 if the Gram matrix is not positive definite (pivot
+ * <= 1e-12: the caller then takes ub = +inf), -3 if ns or p exceed EMPC_MPQP_MAX_P1.
+ */
+int empc_mpqp_dual_bound(int p, int lda, const double *E, const double *e, int ns, const long *sup,
+                         int ldd, const double *D, int nd, const long *drows, double *ub)
+{
+    double Lg[EMPC_MPQP_MAX_P1 * EMPC_MPQP_MAX_P1];
+    double y[EMPC_MPQP_MAX_P1], r[EMPC_MPQP_MAX_P1], en1[EMPC_MPQP_MAX_P1];
+    int i, j, k, q;
+
+    if (ns > EMPC_MPQP_MAX_P1 || p > EMPC_MPQP_MAX_P1 || ns < 1)
+        return -3;
+    /* Gram matrix and its Cholesky factor (lower, row-major ns x ns) */
+    for (i = 0; i < ns; i++) {
+        const double *Ei = E + sup[i] * (long)lda;
+        double a1 = 0.0;
+        for (k = 0; k < p; k++)
+            a1 += fabs(Ei[k]);
+        en1[i] = a1;
+        for (j = 0; j <= i; j++) {
+            const double *Ej = E + sup[j] * (long)lda;
+            double s = 0.0;
+            for (k = 0; k < p; k++)
+                s += Ei[k] * Ej[k];
+            Lg[i * ns + j] = s;
+        }
+    }
+    for (i = 0; i < ns; i++) {
+        for (j = 0; j <= i; j++) {
+            double s = Lg[i * ns + j];
+            for (k = 0; k < j; k++)
+                s -= Lg[i * ns + k] * Lg[j * ns + k];
+            if (i == j) {
+                if (!(s > 1e-12))
+                    return -1;
+                Lg[i * ns + i] = sqrt(s);
+            } else {
+                Lg[i * ns + j] = s / Lg[j * ns + j];
+            }
+        }
+    }
+    for (q = 0; q < nd; q++) {
+        const double *d = D + drows[q] * (long)ldd;
+        double b, err, r1;
+        /* y = L^-T L^-1 E_S d */
+        for (i = 0; i < ns; i++) {
+            const double *Ei = E + sup[i] * (long)lda;
+            double s = 0.0;
+            for (k = 0; k < p; k++)
+                s += Ei[k] * d[k];
+            for (k = 0; k < i; k++)
+                s -= Lg[i * ns + k] * y[k];
+            y[i] = s / Lg[i * ns + i];
+        }
+        for (i = ns - 1; i >= 0; i--) {
+            double s = y[i];
+            for (k = i + 1; k < ns; k++)
+                s -= Lg[k * ns + i] * y[k];
+            y[i] = s / Lg[i * ns + i];
+        }
+        for (k = 0; k < p; k++)
+            r[k] = -d[k];
+        b = 0.0;
+        err = 0.0;
+        for (i = 0; i < ns; i++) {
+            const double *Ei = E + sup[i] * (long)lda;
+            double yi = y[i] > 0.0 ? y[i] : 0.0;
+            if (yi == 0.0)
+                continue;
+            for (k = 0; k < p; k++)
+                r[k] += yi * Ei[k];
+            b += yi * e[sup[i]];
+            err += yi * (fabs(e[sup[i]]) + en1[i]);
+        }
+        r1 = 0.0;
+        for (k = 0; k < p; k++)
+            r1 += fabs(r[k]);
+        ub[q] = b + r1 + 1e-14 * err + 1e-12;
+    }
+    return 0;
+}

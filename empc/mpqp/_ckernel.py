@@ -6,7 +6,8 @@ from the KKT system (:meth:`empc.mpqp.solver._Explorer._region`), the certificat
 its Chebyshev LP (:func:`empc.mpqp.lp._certify`), its polar points for Qhull and the
 reading of Qhull's answer (:meth:`empc.mpqp.solver._Explorer._qhull_facets`), and at
 degenerate facets the region's and facet's vertices, the exchange's ratio test and
-the covering test (:meth:`empc.mpqp.solver._Explorer.exchange_neighbour`).  In
+the covering test, and the weak-duality bounds of the certificate
+(:func:`empc.mpqp.certify.dual_bound`) (:meth:`empc.mpqp.solver._Explorer.exchange_neighbour`).  In
 numpy each is a dozen calls of a few microseconds on arrays of a few tens of rows,
 so the interpreter set their cost; the kernel does the same maths in one call each.
 It is host-side solver code, not part of the generated controller, and it is
@@ -56,6 +57,8 @@ int empc_mpqp_exchange_winner(int npos, void *pos, void *alpha, int p, void *Y, 
                               void *VF);
 int empc_mpqp_covers(int m, int p, int lda, void *E, void *e, void *c, void *nrm, double off,
                      double tol, int nvf, void *VF);
+int empc_mpqp_dual_bound(int p, int lda, void *E, void *e, int ns, void *sup, int ldd, void *D,
+                         int nd, void *drows, void *ub);
 """
 
 _STATE = {"tried": False, "module": None, "error": None}

@@ -13,8 +13,10 @@ are sufficient for optimality.  The first two are affine identities in θ and ar
 on the coefficients (relative 1e-8; stationarity in the metric ``u = R z`` of the cost,
 ``H = RᵀR``, where the law's round-off does not grow with ``cond(H)``).  The last two are affine functions ``g(θ) <= 0`` that
 must hold on all of ``P``: a row is settled without an LP when the parameter box bounds it
-or it is one of the region's stored facets; if more than 2p rows remain, the region's
-bounding box (2p LPs) bounds them by interval arithmetic; each row left gets its own LP.  Each ``g`` is measured in the solver's normal form (``t ∈ [-1, 1]^p``, rows
+or it is one of the region's stored facets (and, for ``p <= 6``, by the region's vertices);
+each row left gets an LP, and the optimal basis of each LP bounds the rows still to do by
+weak duality (:func:`dual_bound`: multipliers ``y >= 0`` on that basis, checked on the
+region's own rows), so rows maximised at the same vertex need no LP of their own.  Each ``g`` is measured in the solver's normal form (``t ∈ [-1, 1]^p``, rows
 ``A_j R⁻¹`` of unit norm, ``H = RᵀR``; multipliers likewise), and accepted when
 
     max_P g  <=  DIST_TOL · ‖∇_t g‖ + REL_TOL · S_g,
@@ -33,7 +35,7 @@ import numpy as np
 
 from . import lp as _lp
 
-__all__ = ["check_regions", "DIST_TOL", "REL_TOL"]
+__all__ = ["check_regions", "dual_bound", "DIST_TOL", "REL_TOL"]
 
 #: how far (normalised parameter units) a region may reach beyond a row of its true critical region
 DIST_TOL = 1e-7
@@ -73,7 +75,55 @@ def _vertices(Et, et, tc):
     return V
 
 
-def check_regions(prob, regions, H=None):
+_CLONG = np.dtype("l")
+
+
+def dual_bound(Et, et, idx, D, rows=None, kernel=None):
+    """Upper bounds of ``max d·t`` over ``{t : Et t <= et} ⊆ [-1, 1]^p`` for each row ``d``
+    of ``D`` (or of ``D[rows]``), from multipliers on the rows ``idx`` only (weak duality).
+
+    For any ``y >= 0`` and ``t`` in the polytope, with ``r = Et[idx]ᵀy − d``,
+    ``d·t = yᵀ(Et[idx] t) − rᵀt <= yᵀet[idx] + ‖r‖₁`` (``|t_i| <= 1``).  Here
+    ``y = max(0, (E_S E_Sᵀ)⁻¹E_S d)`` (least squares on the rows ``S = idx``, by the
+    Cholesky factor of the Gram matrix) and a generous round-off allowance
+    ``1e-14 (|e_S|·y + Σ y_i‖E_i‖₁) + 1e-12`` is added.  The bound holds for every ``y``;
+    it is tight when ``idx`` is the optimal basis of the LP of ``d``, and only a weak bound
+    otherwise.  ``+inf`` if the Gram matrix is singular (a pivot² ≤ 1e-12).  ``kernel``: the
+    C kernel module (:mod:`empc.mpqp._ckernel`, the same formulas) or ``None`` (numpy).
+    """
+    if rows is None:
+        rows = np.arange(D.shape[0])
+    nd = rows.size
+    if kernel is not None and Et.shape[1] <= 64 and idx.size <= 64 and Et.flags.c_contiguous \
+            and D.flags.c_contiguous:
+        ub = np.empty(nd)
+        fb = kernel.ffi.from_buffer
+        sup = np.ascontiguousarray(idx, dtype=_CLONG)
+        dr = np.ascontiguousarray(rows, dtype=_CLONG)
+        et = np.ascontiguousarray(et, dtype=float)
+        rc = kernel.lib.empc_mpqp_dual_bound(Et.shape[1], Et.shape[1], fb(Et), fb(et), sup.size, fb(sup),
+                                             D.shape[1], fb(D), nd, fb(dr), fb(ub))
+        if rc == 0:
+            return ub
+        if rc == -1:
+            return np.full(nd, np.inf)
+    Ei = Et[idx]
+    Dr = D[rows]
+    G = Ei @ Ei.T
+    try:
+        Lg = np.linalg.cholesky(G)
+    except np.linalg.LinAlgError:
+        return np.full(nd, np.inf)
+    if not np.all(np.diag(Lg) ** 2 > 1e-12):
+        return np.full(nd, np.inf)
+    Y = np.linalg.solve(Lg.T, np.linalg.solve(Lg, Ei @ Dr.T))
+    np.maximum(Y, 0.0, out=Y)
+    R = Ei.T @ Y - Dr.T
+    ey = et[idx] @ Y
+    return ey + np.abs(R).sum(axis=0) + 1e-14 * (np.abs(et[idx]) @ Y + np.abs(Ei).sum(axis=1) @ Y) + 1e-12
+
+
+def check_regions(prob, regions, H=None, kernel="auto"):
     """KKT check of every region (module docstring).
 
     Parameters
@@ -83,6 +133,9 @@ def check_regions(prob, regions, H=None):
     regions : sequence of CriticalRegion
     H : (n, n) array, optional
         The Hessian used (regularised), default ``prob.H``.
+    kernel : module or None or "auto"
+        The C kernel for :func:`dual_bound` (``"auto"``: :func:`empc.mpqp._ckernel.load`;
+        ``None``: numpy).
 
     Returns
     -------
@@ -92,6 +145,9 @@ def check_regions(prob, regions, H=None):
         ``("lambda", i)``), ``worst_theta`` (the maximiser of that row over the region),
         ``failed_regions`` (count), ``failed`` (their indices), ``lps``.
     """
+    if kernel == "auto":
+        from . import _ckernel
+        kernel = _ckernel.load()
     H = np.array(prob.H if H is None else H, float)
     n, p, m = prob.n, prob.p, prob.m
     c = (prob.theta_max + prob.theta_min) / 2
@@ -192,28 +248,15 @@ def check_regions(prob, regions, H=None):
                 todo = todo[vmax > VERTEX_MARGIN * tol[todo]]
         if todo.size:
             poly = _lp.PolytopeLP(Et, et)
-        if todo.size > 2 * p:
-            # bounding box of the region in t (2p LPs), then an interval bound per row
-            lo, hi = np.full(p, -1.0), np.full(p, 1.0)
-            for kdim in range(p):
-                for sgn in (1.0, -1.0):
-                    d = np.zeros(p)
-                    d[kdim] = sgn
-                    x, v = poly.max(d)
-                    lps += 1
-                    if x is None:
-                        continue
-                    if sgn > 0:
-                        hi[kdim] = min(1.0, v + 1e-12)
-                    else:
-                        lo[kdim] = max(-1.0, -v - 1e-12)
-            ub = g0[todo] + np.where(Gt[todo] > 0, Gt[todo] * hi, Gt[todo] * lo).sum(axis=1)
-            todo = todo[ub > tol[todo]]
         viol_ratio = 0.0
         wrow = None
         wpt = None
-        for j in todo:
-            x, v = poly.max(Gt[j])
+        left = np.ones(todo.size, bool)
+        for q, j in enumerate(todo):
+            if not left[q]:
+                continue
+            duals = []
+            x, v = poly.max(Gt[j], duals)
             lps += 1
             if x is None:
                 x = tc
@@ -222,6 +265,13 @@ def check_regions(prob, regions, H=None):
             ratio = v / tol[j] if tol[j] > 0 else (np.inf if v > 0 else 0.0)
             if ratio > viol_ratio:
                 viol_ratio, wrow, wpt = ratio, labels[j], c + s * x
+            if duals and q + 1 < todo.size:
+                # this LP's optimal basis bounds the rows still to do (often the same vertex)
+                sup = np.flatnonzero(duals[0] > 0)
+                rest = q + 1 + np.flatnonzero(left[q + 1:])
+                if sup.size and rest.size:
+                    tj = todo[rest]
+                    left[rest[dual_bound(Et, et, sup, Gt, tj, kernel) + g0[tj] <= tol[tj]]] = False
         if viol_ratio > 1.0:
             failed += 1
             failed_list.append(ri)

@@ -267,14 +267,15 @@ def _certify_full(c, A, bu, bl, x, lam, absA, sc):
     return True, xp
 
 
-def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=None):
+def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=None, duals=None):
     """DAQP LP; an 'optimal' answer is accepted only with a certificate.
 
     DAQP's proximal-point LP iterations can stop slightly short of the optimum
     on thin polytopes, so its multipliers are checked: dual residual
     ``‖c + Aᵀλ‖∞`` and duality gap must be below 1e-9 (relative), else the
     flag 0 sends the caller to HiGHS.  ``sc = 1 + ‖c‖∞`` may be passed by callers
-    with a fixed objective (see :func:`_certify`).
+    with a fixed objective (see :func:`_certify`).  If ``duals`` is a list, DAQP's
+    multipliers ``λ`` of a certified answer (``c + Aᵀλ = 0``) are appended to it.
     """
     LPStats.daqp += 1
     if bl is None:
@@ -285,6 +286,8 @@ def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=Non
         ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale, absA, sc)
         if not ok:
             return x, 0
+        if duals is not None:
+            duals.append(np.asarray(info["lam"]))
     return x, flag
 
 
@@ -388,8 +391,10 @@ class PolytopeLP:
         self.A, self.bu, self.m = A, bu, m
         self.eq = eq_row is not None
 
-    def max(self, cobj):
-        x, flag = _daqp_lp(-cobj, self.A, self.bu, self.sense, bl=self.bl)
+    def max(self, cobj, duals=None):
+        """``(t, value)`` of ``max cobj·t``, ``(None, -inf)`` if infeasible.  If ``duals`` is a
+        list and DAQP answered, its multipliers ``y >= 0`` (``Aᵀy = cobj``) are appended."""
+        x, flag = _daqp_lp(-cobj, self.A, self.bu, self.sense, bl=self.bl, duals=duals)
         if flag == 1 or flag == 2:
             return x, float(cobj @ x)
         if flag == -1:

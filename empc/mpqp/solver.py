@@ -1421,7 +1421,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
                      tuning, t_start, hname)
         stats = dict(sol.stats)
         status = sol.status
-        cert = _certificate(inner, sol, check_hessian(inner.H, reg, what=hname), stats)
+        cert = _certificate(inner, sol, check_hessian(inner.H, reg, what=hname), stats, kernel)
     if status == "complete" and not cert["certified"]:
         status = "uncertified"
         warnings.warn(f"mpQP partition not certified: {cert['reason']}", IncompleteSolutionWarning, stacklevel=2)
@@ -1436,7 +1436,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
     return MPQPSolution(prob, regions, status, stats, certificate=cert)
 
 
-def _certificate(inner, sol, H, stats):
+def _certificate(inner, sol, H, stats, kernel="auto"):
     """The certificate of a finished exploration (``docs/mpqp.md`` §8).
 
     Optimality: :func:`empc.mpqp.certify.check_regions` (every law satisfies the KKT
@@ -1450,7 +1450,7 @@ def _certificate(inner, sol, H, stats):
                     unresolved_facets=stats.get("unresolved_facets", 0),
                     thin_facet_pieces=stats.get("thin_facet_pieces", 0), lps=0, seconds=0.0,
                     reason=f"the exploration stopped early ({sol.status}); raise max_regions / time_limit")
-    chk = _certify.check_regions(inner, sol.regions, H)
+    chk = _certify.check_regions(inner, sol.regions, H, kernel)
     unres = int(stats.get("unresolved_facets", 0))
     reasons = []
     if not chk["ok"]:
