@@ -377,12 +377,23 @@ def test_unsolved_highs_lp_is_retried_not_taken_as_empty(monkeypatch):
     from empc.mpqp.solver import _Explorer
     prob = nutrunner("thesis")
     # the LP as captured: the numpy rows bit for bit, DAQP at its default primal tolerance
+    # (and DAQP's iteration cap, and HiGHS' presolve, of that time: without presolve
+    # HiGHS solves this LP at 1e-10 at once, checked below)
     monkeypatch.setattr(_lp, "DAQP_LP_PRIMAL_TOL", 1e-6)
-    ex = _Explorer(prob, tuning={"c_kernel": False})
-    r0 = _lp.LPStats.highs_retries
-    d = ex._region((8, 87))
+    monkeypatch.setattr(_lp, "DAQP_LP_ITER_LIMIT", 400)
+    h = _lp._highs_instance()
+    h.setOptionValue("presolve", "on")
+    try:
+        ex = _Explorer(prob, tuning={"c_kernel": False})
+        r0 = _lp.LPStats.highs_retries
+        d = ex._region((8, 87))
+    finally:
+        h.setOptionValue("presolve", "off")
     assert d is not None
     assert _lp.LPStats.highs_retries > r0                  # the path this test is about
+    ex = _Explorer(prob, tuning={"c_kernel": False})
+    d0 = ex._region((8, 87))
+    assert d0 is not None and d0["radius"] == pytest.approx(d["radius"], abs=2e-10)
     orig = tuple(int(i) for i in ex.kept[[8, 87]])
     assert d["radius"] == pytest.approx(_true_chebyshev_radius(prob, orig), rel=1e-6)
     assert d["radius"] == pytest.approx(1.6775e-6, rel=1e-4)

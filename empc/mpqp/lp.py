@@ -19,8 +19,12 @@ __all__ = ["chebyshev", "lp_max", "LPStats"]
 
 _INF = 1e30
 #: DAQP's proximal LP iterations are capped; a capped LP goes to HiGHS, which is
-#: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).
-DAQP_LP_ITER_LIMIT = 400
+#: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).  On the
+#: thesis-size nutrunner half of DAQP's successful LPs take <= 41 iterations and 6.5 % more
+#: than 100, while a capped LP at 400 cost 2.4 ms before HiGHS took it (1.4 ms): at 100,
+#: 1.6x the regions per CPU second (docs/benchmarks/mpqp.md); nutrunner Hp=60: 0.26 % of
+#: the LPs go to HiGHS instead.
+DAQP_LP_ITER_LIMIT = 100
 #: DAQP's primal feasibility tolerance for the LPs.  Its default, 1e-6, lets it stop on
 #: points that violate rows by up to ~4e-7 (seen on the chain of masses); the certificate
 #: (rows to 1e-10) rejects those and HiGHS re-solves them at ~2 ms each.  At 1e-9 DAQP
@@ -108,6 +112,9 @@ def _highs_instance():
         h = _new_highs()
         h.setOptionValue("primal_feasibility_tolerance", 1e-10)
         h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+        # presolve costs more than it saves on LPs of ~10 columns (captured thesis-size
+        # nutrunner LPs: 2.1 -> 1.4 ms each without it, the same answers)
+        h.setOptionValue("presolve", "off")
         _HIGHS = (pid, h)
     return _HIGHS[1]
 

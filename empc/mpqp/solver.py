@@ -144,7 +144,7 @@ class _Explorer:
     """Problem data in normalised LDP form plus the per-region machinery."""
 
     TUNING = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
-              "boundary_cache", "known_neighbours", "exchange", "c_kernel", "blas_single_thread")
+              "boundary_cache", "known_neighbours", "exchange", "dual_bases", "c_kernel", "blas_single_thread")
 
     def __init__(self, prob: MPQP, regularize: float | None = None, min_radius: float = 1e-8,
                  seed: int = 0, tuning: dict | None = None, hessian_name: str = "H"):
@@ -238,9 +238,11 @@ class _Explorer:
         self.G = M @ M.T
         #: the C kernel (``_ckernel``) and the C-contiguous arrays it reads, or None
         self._kern = None
+        self._kmod = None
         if self.tune["c_kernel"] and p + 1 <= 64:
             mod = _ckernel.load()
             if mod is not None:
+                self._kmod = mod
                 fb = mod.ffi.from_buffer
                 self._kG = np.ascontiguousarray(self.G, dtype=np.float64)
                 self._kD = np.ascontiguousarray(self.Dbar, dtype=np.float64)
@@ -539,15 +541,36 @@ class _Explorer:
         lo = np.empty(p)
         hi = np.empty(p)
         plp = _lp.PolytopeLP(E, e)          # the LP data once for the 2p objectives ±e_k
+        duals = [] if self.tune["dual_bases"] else None
         for k in range(p):
             ek = np.zeros(p)
             ek[k] = 1.0
-            _, hi[k] = plp.max(ek)
-            _, v = plp.max(-ek)
+            _, hi[k] = plp.max(ek, duals)
+            _, v = plp.max(-ek, duals)
             lo[k] = -v
         if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
             mid, half = (hi + lo) / 2, (hi - lo) / 2 + 1e-12
             rest = rest & (E @ mid + np.abs(E) @ half > e + 1e-12)
+        if duals:
+            # each LP's optimal basis S bounds the other rows by weak duality
+            # (:func:`empc.mpqp.certify.dual_bound`): a row j ∉ S with max E_j·t <= e_j
+            # over {E_S t <= e_S} ∩ box ⊇ P is implied by the rows S and the box, so it is
+            # no facet (its facet LP would find a radius <= 0)
+            Ec = np.ascontiguousarray(E)
+            nfree = E.shape[0] - 2 * p          # not the box rows themselves: the bound uses |t| <= 1
+            seen = set()
+            for y in duals:
+                sup = (y > 0).nonzero()[0]
+                key = sup.tobytes()
+                if sup.size == 0 or key in seen:
+                    continue
+                seen.add(key)
+                und = rest[:nfree].nonzero()[0]
+                und = und[~np.isin(und, sup)]
+                if und.size == 0:
+                    break
+                ub = _certify.dual_bound(Ec, e, sup, Ec, und, self._kmod)
+                rest[und[ub <= e[und] + 1e-12]] = False
         return rest
 
     def _facet_rows(self, data, hitrows, restrows, hull=False):
