@@ -5,6 +5,7 @@ Run (from the repository root)::
     python benchmarks/mpqp_vs_ppopt.py            # full set, writes docs/benchmarks/mpqp.md
     python benchmarks/mpqp_vs_ppopt.py --quick    # small subset, a couple of minutes
     python benchmarks/mpqp_vs_ppopt.py --stretch  # also the thesis-size nutrunner (30 min budget)
+    python benchmarks/mpqp_vs_ppopt.py --thesis-rate 120   # thesis regions/CPU-s, LP settings before/now
 
 PPOPT (``pip install ppopt``, the ``bench`` extra) runs in a subprocess per
 problem and algorithm so that it can be killed at the timeout.  empc runs in
@@ -217,7 +218,16 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mpqp.md"))
     ap.add_argument("--ablation", action="store_true",
                     help="only the ablation table (each acceleration off in turn), appended to the report")
+    ap.add_argument("--thesis-rate", type=float, default=None, metavar="SECONDS",
+                    help="only: regions per CPU second of the thesis-size nutrunner in SECONDS-long solves, "
+                         "the LP settings before commit 7f57437 against now, alternating (printed)")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds of --thesis-rate")
+    ap.add_argument("--rate-of", default="thesis", choices=("thesis", "hp60"),
+                    help="the nutrunner problem of --thesis-rate (hp60 finishes within the limit)")
     args = ap.parse_args()
+    if args.thesis_rate is not None:
+        run_thesis_rate(args)
+        return
     if args.ablation:
         run_ablation(args)
         return
@@ -284,6 +294,35 @@ ABL_BEGIN = "<!-- ablation-begin -->"
 ABL_END = "<!-- ablation-end -->"
 TUNING_KEYS = ("ray_shooting", "polar_hull", "bounding_box", "facet_vertices", "dual_rows_only", "boundary_lp",
                "boundary_cache", "known_neighbours", "exchange", "c_kernel", "blas_single_thread")
+
+
+def run_thesis_rate(args):
+    """Regions per CPU second of the thesis-size nutrunner, the LP settings before commit
+    7f57437 (DAQP capped at 400 iterations, HiGHS with presolve, no ``dual_bases``) and now,
+    alternating in one process, each solve stopped by its time limit (printed, not written)."""
+    from empc.mpqp import lp as _lp
+    prob = nutrunner(args.rate_of)
+    h = _lp._highs_instance()
+    configs = [("before 7f57437 (DAQP cap 400, HiGHS presolve, no dual_bases)", 400, "on", {"dual_bases": False}),
+               ("now", _lp.DAQP_LP_ITER_LIMIT, "off", {})]
+    print(f"nutrunner {args.rate_of} (p={prob.p} n={prob.n} m={prob.m}), time limit {args.thesis_rate:g} s per solve")
+    try:
+        for rnd in range(args.rounds):
+            for name, cap, pre, tune in configs:
+                _lp.DAQP_LP_ITER_LIMIT = cap
+                h.setOptionValue("presolve", pre)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    c0, w0 = time.process_time(), time.perf_counter()
+                    sol = solve(prob, time_limit=args.thesis_rate, tuning=tune)
+                    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+                st = sol.stats
+                print(f"round {rnd + 1} {name}: {len(sol)} regions, {cpu:.1f} s CPU ({wall:.1f} s wall), "
+                      f"{len(sol) / cpu:.2f} regions per CPU s; LPs {st['lps_daqp']} DAQP + {st['lps_highs']} HiGHS, "
+                      f"unresolved facets {st['unresolved_facets']}", flush=True)
+    finally:
+        _lp.DAQP_LP_ITER_LIMIT = configs[1][1]
+        h.setOptionValue("presolve", "off")
 
 
 def run_ablation(args):

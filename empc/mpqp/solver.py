@@ -1385,7 +1385,7 @@ def solve(prob: MPQP, *, max_regions: int | None = None, time_limit: float | Non
         Switch individual accelerations off (for benchmarking them), e.g.
         ``{"polar_hull": False}``; keys ``ray_shooting``, ``polar_hull``,
         ``bounding_box``, ``facet_vertices``, ``dual_rows_only``, ``boundary_lp``,
-        ``boundary_cache``, ``known_neighbours``, ``exchange``, ``c_kernel``,
+        ``boundary_cache``, ``known_neighbours``, ``exchange``, ``dual_bases``, ``c_kernel``,
         ``blas_single_thread`` (all on by default; ``c_kernel`` computes each region's
         rows, its LP certificate and its polar points in compiled C, see
         :mod:`empc.mpqp._ckernel`; the last runs the call with single-threaded BLAS,
