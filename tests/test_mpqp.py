@@ -650,6 +650,17 @@ def test_tuning_switches_do_not_change_the_partition():
         solve(prob, tuning={"warp_drive": True})
 
 
+def test_dual_bases_prune_facet_lps_without_changing_the_partition():
+    # p = 9 (rays and the bounding box, no polar hull): the bounding-box LPs' optimal bases
+    # discard rows by weak duality before their facet LPs
+    prob = nutrunner("hp60")
+    on = solve(prob)
+    off = solve(prob, tuning={"dual_bases": False})
+    assert on.complete and off.complete
+    assert {r.active for r in on.regions} == {r.active for r in off.regions}
+    assert on.stats["lps_daqp"] < 0.9 * off.stats["lps_daqp"]
+
+
 def test_degenerate_facet_shortcuts_do_not_change_the_partition():
     # chain of masses: most facets are degenerate (LICQ broken across them).  A facet on a
     # known supporting hyperplane of the feasible set, one whose exchange 𝒜 ∪ {i} ∖ {k}
