@@ -19,8 +19,12 @@ __all__ = ["chebyshev", "lp_max", "LPStats"]
 
 _INF = 1e30
 #: DAQP's proximal LP iterations are capped; a capped LP goes to HiGHS, which is
-#: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).
-DAQP_LP_ITER_LIMIT = 400
+#: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).  On the
+#: thesis-size nutrunner half of DAQP's successful LPs take <= 41 iterations and 6.5 % more
+#: than 100, while a capped LP at 400 cost 2.4 ms before HiGHS took it (1.4 ms): at 100,
+#: 1.6x the regions per CPU second (docs/benchmarks/mpqp.md); nutrunner Hp=60: 0.26 % of
+#: the LPs go to HiGHS instead.
+DAQP_LP_ITER_LIMIT = 100
 #: DAQP's primal feasibility tolerance for the LPs.  Its default, 1e-6, lets it stop on
 #: points that violate rows by up to ~4e-7 (seen on the chain of masses); the certificate
 #: (rows to 1e-10) rejects those and HiGHS re-solves them at ~2 ms each.  At 1e-9 DAQP
@@ -108,6 +112,9 @@ def _highs_instance():
         h = _new_highs()
         h.setOptionValue("primal_feasibility_tolerance", 1e-10)
         h.setOptionValue("dual_feasibility_tolerance", 1e-10)
+        # presolve costs more than it saves on LPs of ~10 columns (captured thesis-size
+        # nutrunner LPs: 2.1 -> 1.4 ms each without it, the same answers)
+        h.setOptionValue("presolve", "off")
         _HIGHS = (pid, h)
     return _HIGHS[1]
 
@@ -267,14 +274,15 @@ def _certify_full(c, A, bu, bl, x, lam, absA, sc):
     return True, xp
 
 
-def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=None):
+def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=None, duals=None):
     """DAQP LP; an 'optimal' answer is accepted only with a certificate.
 
     DAQP's proximal-point LP iterations can stop slightly short of the optimum
     on thin polytopes, so its multipliers are checked: dual residual
     ``‖c + Aᵀλ‖∞`` and duality gap must be below 1e-9 (relative), else the
     flag 0 sends the caller to HiGHS.  ``sc = 1 + ‖c‖∞`` may be passed by callers
-    with a fixed objective (see :func:`_certify`).
+    with a fixed objective (see :func:`_certify`).  If ``duals`` is a list, DAQP's
+    multipliers ``λ`` of a certified answer (``c + Aᵀλ = 0``) are appended to it.
     """
     LPStats.daqp += 1
     if bl is None:
@@ -285,6 +293,8 @@ def _daqp_lp(c, A, bu, sense, nbounds=0, bl=None, bscale=None, absA=None, sc=Non
         ok, x = _certify(c, A, bu, bl, x, info["lam"], bscale, absA, sc)
         if not ok:
             return x, 0
+        if duals is not None:
+            duals.append(np.asarray(info["lam"]))
     return x, flag
 
 
@@ -388,8 +398,10 @@ class PolytopeLP:
         self.A, self.bu, self.m = A, bu, m
         self.eq = eq_row is not None
 
-    def max(self, cobj):
-        x, flag = _daqp_lp(-cobj, self.A, self.bu, self.sense, bl=self.bl)
+    def max(self, cobj, duals=None):
+        """``(t, value)`` of ``max cobj·t``, ``(None, -inf)`` if infeasible.  If ``duals`` is a
+        list and DAQP answered, its multipliers ``y >= 0`` (``Aᵀy = cobj``) are appended."""
+        x, flag = _daqp_lp(-cobj, self.A, self.bu, self.sense, bl=self.bl, duals=duals)
         if flag == 1 or flag == 2:
             return x, float(cobj @ x)
         if flag == -1:
