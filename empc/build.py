@@ -33,7 +33,7 @@ from .mpqp import solve
 from .mpqp.solution import MPQPSolution
 from .explicit.fixed import q31_float_bound
 
-__all__ = ["BuildError", "PhaseDesign", "design_phase", "design_phases", "python_controller",
+__all__ = ["BuildError", "PhaseDesign", "check_controller_structure", "design_phase", "design_phases", "python_controller",
            "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts",
            "q31_float_bound"]
 
@@ -69,21 +69,37 @@ class PhaseDesign:
     warnings: tuple[str, ...] = ()
 
 
-def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> PhaseDesign:
+def _design_model(cfg: Config, phase: PhaseSpec):
+    """``(A, B, C, D, state_names, c)`` of a phase's continuous design model (``c`` the
+    plant model's affine drift, or ``None``)."""
+    where = f"controller.phases.{phase.name}"
+    A, B, C, D, names = phase_model(cfg.plant_model, cfg.plant, cfg.params, phase.model, phase.operator, where)
+    c = cfg.plant_model.design_drift(cfg.plant, cfg.params, phase.model, phase.operator, where)
+    return A, B, C, D, names, c
+
+
+def condense_phase(cfg: Config, phase: PhaseSpec) -> tuple[DiscreteModel, CondensedMPC]:
+    """The phase's ZOH design model at ``Ts`` (with its affine drift γ) and its condensed
+    MPC; a spec the model refuses (e.g. a terminal target that is not unique) is a
+    :class:`BuildError` naming the phase."""
+    A, B, C, D, names, c = _design_model(cfg, phase)
+    model = discretise(A, B, C, D, cfg.Ts, c=c, state_names=names)
+    try:
+        return model, condense(phase.mpc, model, cfg.plant.output_names)
+    except ValueError as exc:
+        raise BuildError(f"controller.phases.{phase.name}.mpc: {exc}") from None
+
+
+def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False, condensed=None) -> PhaseDesign:
     """Stage 1 for one phase (see the module docstring).
 
     A partition the solver does not certify (``sol.complete`` false: stopped at a budget,
     or ``sol.certificate`` failed) fails the build with the solver's reason (this replaced a
     sampled check that ran when a warning's text mentioned unresolved facets).
+    ``condensed`` is the phase's :func:`condense_phase` when already made.
     """
     ctl = cfg.controller
-    A, B, C, D, names = phase_model(cfg.plant_model, cfg.plant, cfg.params, phase.model, phase.operator,
-                                    f"controller.phases.{phase.name}")
-    model = discretise(A, B, C, D, cfg.Ts, state_names=names)
-    try:
-        cmpc = condense(phase.mpc, model, cfg.plant.output_names)
-    except ValueError as exc:
-        raise BuildError(f"controller.phases.{phase.name}.mpc: {exc}") from None
+    model, cmpc = condensed if condensed is not None else condense_phase(cfg, phase)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -108,11 +124,29 @@ def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> Phase
     return PhaseDesign(phase, model, cmpc, sol, seconds, tuple(doubts))
 
 
+def check_controller_structure(cfg: Config) -> None:
+    """Refuse, before any solve, a controller whose structure the generated C cannot hold
+    (:func:`empc.codegen.controller.check_structure`: runtime sizes, switches)."""
+    from .codegen.controller import check_structure
+
+    if cfg.controller is None:
+        raise BuildError(f"{cfg.source}: no [controller] section; nothing to build")
+    ctl = cfg.controller
+    try:
+        check_structure([(p.name, len(p.state_names), len(p.references)) for p in ctl.phases],
+                        len(cfg.plant.input_names), len(ctl.switches))
+    except ValueError as exc:
+        raise BuildError(f"controller: {exc}") from None
+
+
 def design_phases(cfg: Config, progress: bool = False) -> tuple[PhaseDesign, ...]:
     """Stage 1 for every phase of ``cfg.controller``."""
     if cfg.controller is None:
         raise BuildError(f"{cfg.source}: no [controller] section; nothing to build")
-    return tuple(design_phase(cfg, p, progress) for p in cfg.controller.phases)
+    check_controller_structure(cfg)
+    # every phase is condensed (and so checked) before the first solve
+    condensed = [condense_phase(cfg, p) for p in cfg.controller.phases]
+    return tuple(design_phase(cfg, p, progress, c) for p, c in zip(cfg.controller.phases, condensed))
 
 
 
@@ -185,12 +219,11 @@ def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
     modes = []
     for d in designs:
         sp = d.spec
-        A, B, C, D, names = phase_model(pm, cfg.plant, cfg.params, sp.model, sp.operator,
-                                        f"controller.phases.{sp.name}")
+        A, B, C, D, names, c = _design_model(cfg, sp)
         dflt = pm.observer_defaults(cfg.params, sp.model, sp.operator)
         Qw, xr, oper = sp.observer_Qw or dflt.Qw, sp.observer_x_range or dflt.x_range, dflt.operating_box
         modes.append(ModeSpec(sp.name, A, B, np.asarray(C)[idx], np.asarray(D)[idx], np.asarray(Qw),
-                              tuple(xr), tuple(names), None, oper))
+                              tuple(xr), tuple(names), c, oper))
     resets = []
     for sw in cfg.controller.switches:
         E = None if sw.E is None else sw.E[idx]

@@ -321,7 +321,9 @@ class Terminal:
     :math:`\\Delta u` form when any ``R_delta > 0``, else on :math:`\\xi = x` from the DARE
     with :math:`R`; in both cases :math:`P = P_{DARE} - Q_\\xi` because step :math:`H_p`'s stage
     cost is already in the sum. A given matrix is ``(n, n)`` (on :math:`x`) or
-    ``(n+m, n+m)`` (on :math:`[x; u_{H_p-1}]`). ``target`` is :math:`\\xi^\\star` (default 0).
+    ``(n+m, n+m)`` (on :math:`[x; u_{H_p-1}]`). ``target`` fixes :math:`\\xi^\\star`; by default
+    it is the steady state :math:`(x_s, u_s)` the references imply, affine in θ (see
+    :func:`_steady_target`), and the u weight :math:`R` then acts on :math:`u_j - u_s`.
     """
 
     weight: str | tuple = "dare"
@@ -578,6 +580,59 @@ def _terminal_weight(spec: MPCSpec, model: DiscreteModel, sig: _Signals) -> np.n
     return 0.5 * (P + P.T) - Qx
 
 
+def _steady_target(spec: MPCSpec, model: DiscreteModel, sig: _Signals, W: int, one: int,
+                   ref_row) -> tuple[np.ndarray, np.ndarray]:
+    """The steady-state target :math:`(x_s, u_s)` the references imply, as rows over w.
+
+    It solves
+
+    .. math::  \\begin{bmatrix}\\Phi - I & \\Gamma\\\\ C_t & D_t\\end{bmatrix}
+               \\begin{bmatrix}x_s\\\\ u_s\\end{bmatrix}
+             = \\begin{bmatrix}-\\gamma\\\\ r_t - e_t\\end{bmatrix}
+
+    over the tracked signals :math:`t` with a positive weight (``r_t`` a constant or a
+    reference parameter, so the right side, and the target, are affine in θ: each
+    returned row is :math:`a^\\top w`). The target must be unique (the matrix has full
+    column rank :math:`n + m`) and exist for every θ (each column of the right side lies in
+    the matrix's range); otherwise ``ValueError`` naming ``MPCSpec.terminal``. The one
+    exception is the trivial case: with a zero right side for every θ (zero constant
+    references, γ = 0, e_t = 0) the target is 0 even when it is not unique.
+    """
+    n, m = model.n, model.m
+    rows = [(sig.index(t.signal, "tracks"), t) for t in spec.tracks if t.weight > 0]
+    Mss = np.zeros((n + len(rows), n + m))
+    Mss[:n, :n] = model.Phi - np.eye(n)
+    Mss[:n, n:] = model.Gamma
+    rhs = np.zeros((n + len(rows), W))
+    rhs[:n, one] = -model.gamma
+    for i, (k, t) in enumerate(rows):
+        Mss[n + i, :n] = sig.Cs[k]
+        Mss[n + i, n:] = sig.Ds[k]
+        rhs[n + i] = ref_row(t.reference)
+        rhs[n + i, one] -= sig.es[k]
+    if not np.any(rhs):
+        return np.zeros((n, W)), np.zeros((m, W))
+    tracked = ", ".join(t.signal for _, t in rows) or "none"
+    sv = np.linalg.svd(Mss, compute_uv=False)
+    tol = max(Mss.shape) * np.finfo(float).eps * max(sv.max(initial=0.0), 1.0) * 1e3
+    if sv.size < n + m or sv.min() <= tol:
+        raise ValueError(
+            f"MPCSpec.terminal: the steady-state target (x_s, u_s) of the references is not unique "
+            f"(tracked signals with weight > 0: {tracked}; {m} input(s), {n} state(s): the steady-"
+            f"state equations have rank {int(np.sum(sv > tol))} < {n + m}); track as many "
+            f"independent signals as there are inputs, or give terminal.target")
+    S, *_ = np.linalg.lstsq(Mss, rhs, rcond=None)
+    resid = Mss @ S - rhs
+    scale = np.abs(rhs).max(axis=0) + np.abs(Mss).max() * np.abs(S).max(axis=0) + 1.0
+    bad = np.abs(resid).max(axis=0) > 1e-9 * scale
+    if np.any(bad):
+        raise ValueError(
+            f"MPCSpec.terminal: no steady state reaches the references of the tracked signals "
+            f"({tracked}) for every parameter (the steady-state equations are inconsistent); "
+            f"track signals a steady state can reach together, or give terminal.target")
+    return S[:n], S[n:]
+
+
 # ---------------------------------------------------------------------------------------
 # Condensing
 
@@ -781,10 +836,15 @@ def condense(spec: MPCSpec, model: DiscreteModel, output_names=None,
         for j in range(1, Hp + 1):
             a = signal(k, j) - rr
             M += t.weight * np.outer(a, a)
+    P = _terminal_weight(spec, model, sig)
+    # The terminal target ξ* (rows over w): the steady state the references imply, unless given.
+    Xs = Us = None
+    if P is not None and spec.terminal.target is None:
+        Xs, Us = _steady_target(spec, model, sig, W, one, ref_row)
     for c, inp in enumerate(spec.inputs):
         if inp.R > 0:
             for j in range(Hp):
-                a = U[j][c]
+                a = U[j][c] if Us is None else U[j][c] - Us[c]
                 M += inp.R * np.outer(a, a)
         if inp.R_delta > 0:
             for b in range(nb):
@@ -794,11 +854,12 @@ def condense(spec: MPCSpec, model: DiscreteModel, output_names=None,
         M[e, e] += g.quadratic
         M[e, one] += 0.5 * g.linear
         M[one, e] += 0.5 * g.linear
-    P = _terminal_weight(spec, model, sig)
     if P is not None:
         Xi = X[Hp] if P.shape[0] == n else np.vstack([X[Hp], U[Hp - 1]])
         Xi = Xi.copy()
-        if spec.terminal.target is not None:
+        if Xs is not None:
+            Xi -= Xs if P.shape[0] == n else np.vstack([Xs, Us])
+        else:
             tgt = np.array(spec.terminal.target)
             if tgt.size != P.shape[0]:
                 raise ValueError(f"MPCSpec.terminal.target: length {tgt.size} does not match the "
@@ -994,6 +1055,20 @@ def solve_direct(spec: MPCSpec, model: DiscreteModel, theta_phys, output_names=N
     def ref_val(ref):
         return r[ref] if isinstance(ref, str) else ref
 
+    P = _terminal_weight(spec, model, sig)
+    x_s, u_s = np.zeros(n), np.zeros(m)
+    if P is not None and spec.terminal.target is None:
+        # the steady state at this θ, from the equations written out at the point (the
+        # condensing maps the same equations to an affine function of θ)
+        act = [t for t in spec.tracks if t.weight > 0]
+        Mss = np.block([[model.Phi - np.eye(n), model.Gamma],
+                        [np.array([sig.Cs[sig.names.index(t.signal)] for t in act]).reshape(len(act), n),
+                         np.array([sig.Ds[sig.names.index(t.signal)] for t in act]).reshape(len(act), m)]])
+        rhs = np.concatenate([-model.gamma, [ref_val(t.reference) - sig.es[sig.names.index(t.signal)]
+                                             for t in act]])
+        if np.any(rhs):
+            sol = np.linalg.lstsq(Mss, rhs, rcond=None)[0]
+            x_s, u_s = sol[:n], sol[n:]
     terms = []
     for t in spec.tracks:
         k = sig.names.index(t.signal)
@@ -1003,7 +1078,7 @@ def solve_direct(spec: MPCSpec, model: DiscreteModel, theta_phys, output_names=N
     for c, inp in enumerate(spec.inputs):
         for j in range(Hp):
             if inp.R:
-                terms.append(inp.R * cp.square(nu[j, c] * us[c]))
+                terms.append(inp.R * cp.square(nu[j, c] * us[c] - u_s[c]))
             if inp.R_delta:
                 terms.append(inp.R_delta * cp.square(du[j][c]))
             if math.isfinite(inp.upper):
@@ -1026,13 +1101,14 @@ def solve_direct(spec: MPCSpec, model: DiscreteModel, theta_phys, output_names=N
                 cons.append(s <= off + bd.upper + e)
             if math.isfinite(bd.lower):
                 cons.append(s >= off + bd.lower - e)
-    P = _terminal_weight(spec, model, sig)
     if P is not None:
         xiH = cp.multiply(xs, xi[Hp])
         if P.shape[0] != n:
             xiH = cp.hstack([xiH, cp.multiply(us, nu[Hp - 1])])
         if spec.terminal.target is not None:
             xiH = xiH - np.array(spec.terminal.target)
+        else:
+            xiH = xiH - (x_s if P.shape[0] == n else np.concatenate([x_s, u_s]))
         Ps = 0.5 * (P + P.T)
         terms.append(cp.quad_form(xiH, Ps, assume_PSD=True))
     # A positive factor on the objective changes no minimiser; it keeps Clarabel's

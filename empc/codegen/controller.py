@@ -29,7 +29,7 @@ from .law import render_law
 from .observer import observer_cdef, render_observer
 from .render import banner, c_float32, c_ident, environment, runtime_sources
 
-__all__ = ["ControllerPhase", "ControllerSwitch", "render_controller", "render_description",
+__all__ = ["ControllerPhase", "ControllerSwitch", "check_structure", "render_controller", "render_description",
            "controller_cdef", "RUNTIME_FILES", "OP_CODES"]
 
 RUNTIME_FILES = ("empc_types.h", "empc_fixed.h", "empc_fixed.c", "empc_law.h", "empc_law.c",
@@ -60,17 +60,30 @@ class ControllerSwitch:
     conditions: tuple
 
 
-def _context(name, phases, switches, observer, Ts, y_names, u_names, initial):
-    nu = len(u_names)
-    for p in phases:
-        if p.nx > CTL_MAX_X or p.nx + nu + len(p.references) > CTL_MAX_THETA:
-            raise ValueError(f"phase {p.name!r}: {p.nx} states and {len(p.references)} references exceed "
+def check_structure(phases: Sequence[tuple[str, int, int]], nu: int, n_switches: int) -> None:
+    """Refuse a controller the runtime cannot hold, from its sizes alone (before any solve).
+
+    ``phases`` is ``(name, n_x, n_ref)`` per phase. A phase needs
+    :math:`n_x \\le` ``EMPC_CTL_MAX_X`` and :math:`n_x + n_u + n_{ref} \\le`
+    ``EMPC_CTL_MAX_THETA``; :math:`n_u \\le` ``EMPC_CTL_MAX_U``; a controller of more than
+    one phase needs a switch (without one, every phase but the initial is unreachable); a
+    single-phase controller may have none. ``ValueError`` naming the field otherwise.
+    """
+    for pname, nx, nref in phases:
+        if nx > CTL_MAX_X or nx + nu + nref > CTL_MAX_THETA:
+            raise ValueError(f"phase {pname!r}: {nx} states and {nref} references exceed "
                              f"the runtime limits (EMPC_CTL_MAX_X = {CTL_MAX_X}, "
                              f"EMPC_CTL_MAX_THETA = {CTL_MAX_THETA})")
     if nu > CTL_MAX_U:
         raise ValueError(f"inputs: {nu} exceed EMPC_CTL_MAX_U = {CTL_MAX_U}")
-    if not switches:
-        raise ValueError("controller.switches: the supervisor needs at least one switch")
+    if n_switches == 0 and len(phases) != 1:
+        raise ValueError(f"controller.switches: {len(phases)} phases and no switch; only a single-phase "
+                         f"controller may have none")
+
+
+def _context(name, phases, switches, observer, Ts, y_names, u_names, initial):
+    nu = len(u_names)
+    check_structure([(p.name, p.nx, len(p.references)) for p in phases], nu, len(switches))
     conds, weights, sw = [], [], []
     for s in switches:
         first = len(conds)

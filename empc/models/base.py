@@ -121,6 +121,13 @@ class PlantModel:
         """
         raise NotImplementedError
 
+    def design_drift(self, plant, params, model: str, variant: str, where: str):
+        """The affine drift :math:`c` of the design model (:math:`\\dot x = Ax + Bu + c`),
+        a vector of the design model's states, or ``None`` for a linear design model
+        (the default). The MPC's prediction, its steady-state target and the observer use it.
+        """
+        return None
+
     def observer_defaults(self, params, model: str, variant: str) -> ObserverDefaults:
         """``Qw``, ``x_range`` and operating box of a phase on design model ``model``
         (default: none, the config must give ``observer.Qw`` and ``observer.x_range``)."""

@@ -42,9 +42,16 @@ class LinearHybridModel(PlantModel):
         if model not in plant.mode_names:
             raise ValueError(f"{where}.model: unknown plant mode {model!r}; modes: {', '.join(plant.mode_names)}")
         q = plant.mode(model)
-        if q.c.any() or q.e.any():
-            raise ValueError(f"{where}.model: mode {model!r} is affine (c or e non-zero); the MPC needs a linear model")
+        if q.e is not None and np.any(q.e):
+            raise ValueError(f"{where}.model: mode {model!r} has an output offset e ≠ 0; the observer "
+                             f"has no output offset term (an affine drift c is supported)")
         return q.A, q.B, q.C, q.D, q.state_names
+
+    def design_drift(self, plant, params, model, variant, where):
+        """The mode's affine drift ``c`` (``None`` when it is zero)."""
+        self.design_model(plant, params, model, variant, where)  # the same checks
+        c = np.asarray(plant.mode(model).c, float)
+        return c if c.any() else None
 
 
 def _linear_plant(raw: Mapping) -> tuple[HybridPlant, ParameterTable]:
