@@ -34,7 +34,7 @@ from .mpqp.solution import MPQPSolution
 from .explicit.fixed import q31_float_bound
 
 __all__ = ["BuildError", "PhaseDesign", "check_controller_structure", "design_phase", "design_phases", "python_controller",
-           "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts",
+           "explicit_law", "design_controller_observer", "Feasibility", "feasibility", "BuildResult", "build", "controller_parts",
            "q31_float_bound"]
 
 
@@ -237,6 +237,66 @@ def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
 
 
 @dataclass(frozen=True)
+class Feasibility:
+    """Where in its parameter box a phase's QP is feasible (where the C does not FALLBACK).
+
+    Attributes
+    ----------
+    fraction : float
+        Estimated fraction of the box's volume where the QP is feasible.
+    lower, upper : float
+        Bounds of the fraction at ``confidence`` (exact when ``method == "exact"``).
+    samples : int
+        Uniform samples of the box tested (0 for an exact result).
+    confidence : float
+    method : str
+        ``"exact"``: the feasible set has no facet inside the box (the law's tree has no
+        feasibility row), so the fraction is 1; ``"sampled"``: ``samples`` points drawn
+        uniformly from the box with a fixed seed, each tested by the runtime's feasibility
+        check (:meth:`empc.explicit.tree.LawTree.feasible`), with the Clopper–Pearson
+        interval :math:`[B^{-1}(\\alpha/2; k, N-k+1),\\ B^{-1}(1-\\alpha/2; k+1, N-k)]` of the
+        binomial proportion (:math:`k` feasible of :math:`N`, :math:`\\alpha = 1 -` confidence).
+    """
+
+    fraction: float
+    lower: float
+    upper: float
+    samples: int
+    confidence: float
+    method: str
+
+    def to_json(self) -> dict:
+        return {"fraction": self.fraction, "lower": self.lower, "upper": self.upper,
+                "samples": self.samples, "confidence": self.confidence, "method": self.method}
+
+    def __str__(self) -> str:
+        if self.method == "exact":
+            return "feasible on the whole box (exact: no infeasible facet crosses it)"
+        return (f"feasible on {100 * self.fraction:.2f} % of the box ({self.samples} uniform samples; "
+                f"{100 * self.confidence:g} % interval [{100 * self.lower:.2f}, {100 * self.upper:.2f}] %)")
+
+
+def feasibility(tree, samples: int = 16384, seed: int = 0, confidence: float = 0.95) -> Feasibility:
+    """The feasible fraction of a law tree's parameter box (see :class:`Feasibility`).
+
+    Uniform in the scaled box is uniform in the physical one (the scaling is affine), so the
+    fraction is the physical volume fraction. Deterministic for a given tree.
+    """
+    from scipy.stats import beta
+
+    if tree.feas.shape[0] == 0:
+        return Feasibility(1.0, 1.0, 1.0, 0, 1.0, "exact")
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(tree.theta_min, float), np.asarray(tree.theta_max, float)
+    Theta = lo + (hi - lo) * rng.random((samples, lo.size))
+    k = int(np.count_nonzero(tree.feasible(Theta)))
+    a = 1.0 - confidence
+    lower = 0.0 if k == 0 else float(beta.ppf(a / 2, k, samples - k + 1))
+    upper = 1.0 if k == samples else float(beta.ppf(1 - a / 2, k + 1, samples - k))
+    return Feasibility(k / samples, lower, upper, samples, confidence, "sampled")
+
+
+@dataclass(frozen=True)
 class BuildResult:
     """What :func:`build` made.
 
@@ -312,8 +372,9 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
         raise BuildError(f"controller.max_table_bytes = {cfg.controller.max_table_bytes}: the laws need "
                          f"{total} bytes of tables")
     observer = design_controller_observer(cfg, designs)
+    feas = tuple(feasibility(t) for t in trees)
     try:
-        controller = describe_controller(cfg, designs, trees, fixed, observer)
+        controller = describe_controller(cfg, designs, trees, fixed, observer, feas)
         files = render_description(controller)
     except ValueError as exc:
         raise BuildError(f"code generation: {exc}") from None

@@ -44,8 +44,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     pm = cfg.plant_model
     scenarios = pm.scenarios()
-    if not scenarios:
-        raise ValueError(f"{cfg.source}: plant.model = {cfg.model!r} has no scenarios to simulate")
+    if cfg.scenarios or not scenarios:
+        return _simulate_config_scenario(cfg, args)
     if args.scenario == "list":
         width = max(len(n) for n in scenarios)
         for name, desc in scenarios.items():
@@ -54,6 +54,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.scenario is None:
         args.scenario = pm.default_scenario or next(iter(scenarios))
     units = pm.metric_units()
+    if args.seed is None:
+        args.seed = 0
     t0 = time.perf_counter()
     res = pm.run_scenario(cfg, args.scenario, seed=args.seed)
     wall = time.perf_counter() - t0
@@ -90,6 +92,63 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate_config_scenario(cfg, args: argparse.Namespace) -> int:
+    """``empc simulate`` on the config's ``[[scenarios]]`` (or the default scenario): build into
+    a temporary folder, run (:func:`empc.scenario.run_scenario`), print and write the metrics."""
+    from .build import BuildError, build
+    from .scenario import default_scenario, run_scenario
+
+    specs = {s.name: s for s in cfg.scenarios} or {"default": default_scenario(cfg)}
+    if args.scenario == "list":
+        width = max(len(n) for n in specs)
+        for name, sp in specs.items():
+            print(f"{name:<{width}}  {sp.duration:g} s  {sp.description}")
+        return 0
+    name = args.scenario or next(iter(specs))
+    if name not in specs:
+        raise ValueError(f"--scenario: unknown scenario {name!r}; scenarios: {', '.join(specs)}")
+    spec = specs[name]
+    if args.seed is not None:
+        from dataclasses import replace
+        spec = replace(spec, seed=args.seed)
+    if cfg.controller is None:
+        raise ValueError(f"{cfg.source}: no [controller] section; a scenario runs the built controller")
+    if args.plot:
+        raise ValueError(f"--plot: plant.model = {cfg.model!r} has no plot; use --json")
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            res = build(cfg, Path(tmp) / cfg.name)
+        except BuildError as exc:
+            print(f"empc: build failed, nothing simulated: {exc}", file=sys.stderr)
+            return 1
+        run = run_scenario(cfg, res, spec, workdir=Path(tmp) / "cffi")
+    wall = time.perf_counter() - t0
+    print(f"scenario {spec.name}: {spec.duration:g} s, seed {spec.seed}; {run.controller_reason} ({wall:.1f} s)")
+    m = run.metrics
+    for sig, v in m["tracking_rmse"].items():
+        print(f"tracking_rmse[{sig}]          {v:.6g}")
+    for key, v in m["settling_time_s"].items():
+        print(f"settling_time_s[{key}]   {'not settled' if v is None else f'{v:.6g}'}")
+    for key in ("max_constraint_violation", "control_effort", "infeasible_fraction", "clamped_fraction"):
+        print(f"{key:<28} {m[key]:.6g}")
+    for ph, r in run.reachable.items():
+        if r.get("samples") and r["outside_fraction"] > 0:
+            worst = {n: v["max_excess"] for n, v in r["states"].items() if v["max_excess"] > 0}
+            print(f"reachable set: phase {ph}: {100 * r['outside_fraction']:.2f} % of its samples outside "
+                  f"the parameter box (largest excess {worst}); the law saw the clamped parameter there")
+    if args.json:
+        doc = {"scenario": spec.name, "config": cfg.source, "config_sha256": cfg.digest,
+               "seed": spec.seed, "empc_version": __version__, "duration_s": spec.duration,
+               "controller": run.controller, "controller_reason": run.controller_reason,
+               "metrics": m, "reachable_set": run.reachable,
+               "events_s": {k: list(v) for k, v in run.trajectory.events.items()},
+               "flags_s": dict(run.trajectory.flags)}
+        _write_atomic(Path(args.json), (json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _cmd_build(args: argparse.Namespace) -> int:
     from .build import BuildError, build
     from .config import load_config
@@ -114,6 +173,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
         print(f"{ph['name']:<14} {q['p']:>3} {q['n']:>3} {q['m']:>4} {ph['regions']:>8} {ph['unique_laws']:>6} "
               f"{ph['tree_depth']:>6} {ph['tree_nodes']:>6} {ph['hyperplanes']:>7} {ph['table_bytes']:>8} "
               f"{ph['worst_case_macs']:>6} {d.solve_seconds:>8.2f}")
+    for ph in res.controller.phases:
+        print(f"{ph.name}: the QP is {ph.feasibility}" + ("" if ph.feasibility.fraction == 1.0 else
+              "; elsewhere the C holds the nearest law and reports FALLBACK"))
     print(f"law tables: {res.description['table_bytes_total']} bytes (budget {cfg.controller.max_table_bytes}); "
           f"{len(res.files)} files, description in {out / 'build.json'}")
     return 0
@@ -159,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("simulate", help="run a closed-loop scenario on the Python hybrid plant")
     sp.add_argument("config", nargs="?", default=None, help="TOML config (default: the shipped reference config)")
     sp.add_argument("--scenario", default=None, help="scenario name, or 'list' (default: the model's)")
-    sp.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    sp.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's, else 0)")
     sp.add_argument("--json", default=None, metavar="PATH", help="write the metrics as JSON")
     sp.add_argument("--plot", default=None, metavar="PATH", help="write a PNG of the run")
     sp.set_defaults(func=_cmd_simulate)

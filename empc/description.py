@@ -44,6 +44,7 @@ class PhaseDescription:
     fixed: Any
     law_format: str
     solver_warnings: tuple[str, ...]
+    feasibility: Any = None  # empc.build.Feasibility: where in the box the QP is feasible
 
     @property
     def table_bytes(self) -> int:
@@ -101,6 +102,7 @@ class ControllerDescription:
                 "law_format": p.law_format,
                 **({"q31_error_bound": [float(b) for b in q31_float_bound(p.fixed)]} if p.fixed is not None else {}),
                 "worst_case_macs": p.tree.stats.macs, "solver_warnings": list(p.solver_warnings),
+                **({"feasible_fraction": p.feasibility.to_json()} if p.feasibility is not None else {}),
             } for p in self.phases],
             "switches": [{"name": s.name, "from": s.source_name, "to": s.target_name,
                           "guard": [c.text for c in s.conditions]} for s in self.switches],
@@ -109,7 +111,7 @@ class ControllerDescription:
         }
 
 
-def describe_controller(cfg, designs, trees, fixed, observer) -> ControllerDescription:
+def describe_controller(cfg, designs, trees, fixed, observer, feasibility=None) -> ControllerDescription:
     """The description of a designed controller (after stages 1–3 of :mod:`empc.build`).
 
     Quantises the observer (:func:`empc.observer.quantise_design`) and checks the phases
@@ -126,7 +128,8 @@ def describe_controller(cfg, designs, trees, fixed, observer) -> ControllerDescr
     if nu > runtime.CTL_MAX_U:
         raise ValueError(f"inputs: {nu} exceed EMPC_CTL_MAX_U = {runtime.CTL_MAX_U}")
     phases = []
-    for d, t, f in zip(designs, trees, fixed):
+    feasibility = feasibility or (None,) * len(designs)
+    for d, t, f, fz in zip(designs, trees, fixed, feasibility):
         nx, nr = len(d.spec.state_names), len(d.spec.references)
         if nx > runtime.CTL_MAX_X or nx + nu + nr > runtime.CTL_MAX_THETA:
             raise ValueError(f"phase {d.spec.name!r}: {nx} states and {nr} references exceed the runtime "
@@ -135,7 +138,7 @@ def describe_controller(cfg, designs, trees, fixed, observer) -> ControllerDescr
         phases.append(PhaseDescription(d.spec.name, d.spec.model, d.spec.operator, nx,
                                        tuple(d.cmpc.theta_names), tuple(d.spec.references),
                                        tuple(int(v) for v in d.cmpc.sizes), t, f,
-                                       ctl.law_format, tuple(d.warnings)))
+                                       ctl.law_format, tuple(d.warnings), fz))
     switches = tuple(SwitchDescription(s.name, names.index(s.source), names.index(s.target), s.source,
                                        s.target, tuple(s.conditions)) for s in ctl.switches)
     limits = tuple((k, runtime.DEFINES[k]) for k in ("EMPC_CTL_MAX_X", "EMPC_CTL_MAX_U", "EMPC_CTL_MAX_THETA",

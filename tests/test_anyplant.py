@@ -234,3 +234,142 @@ def test_a_single_phase_controller_renders_no_switch_table(built):
     c_text = res.files[f"{cfg.name}.c"]
     assert "single-phase controller" in c_text and f"{cfg.name}_switches[" not in c_text
     assert res.description["switches"] == []
+
+
+def test_feasibility_report_matches_the_exact_fraction(tmp_path, capsys):
+    """A hard bound x ≤ 3 on the first-order plant: from x the QP is feasible iff
+    x₁ = Φx + Γu₀ + γ ≤ 3 for some u₀ ≥ −3, i.e. x ≤ x* = (3 − γ + 3Γ)/Φ (later steps then hold:
+    u = −3 holds x below its steady state −2.5). u_prev and r do not matter (no rate limit),
+    so the exact feasible fraction of the box is (x* + 5)/10."""
+    from empc.cli import main
+    import json
+
+    text = FIRST_ORDER.replace('tracks = [', 'bounds = [{ signal = "x", upper = 3.0 }]\ntracks = [')
+    cfg_path = tmp_path / "fo.toml"
+    cfg_path.write_text(text)
+    out = tmp_path / "gen"
+    assert main(["build", str(cfg_path), "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    doc = json.loads((out / "build.json").read_text())["phases"][0]["feasible_fraction"]
+    model = discretise(np.array([[-1.0]]), np.array([[1.0]]), np.array([[1.0]]), np.zeros((1, 1)), 0.1,
+                       c=np.array([0.5]))
+    x_star = (3 - model.gamma[0] + 3 * model.Gamma[0, 0]) / model.Phi[0, 0]
+    exact = (x_star + 5) / 10
+    assert doc["method"] == "sampled" and doc["samples"] == 16384 and doc["confidence"] == 0.95
+    assert doc["lower"] <= exact <= doc["upper"]
+    assert doc["upper"] - doc["lower"] < 0.02 and abs(doc["fraction"] - exact) < 0.01
+    assert "run: the QP is feasible on" in printed and "FALLBACK" in printed
+    # without the bound: feasible on the whole box, exactly
+    cfg_path.write_text(FIRST_ORDER)
+    assert main(["build", str(cfg_path), "-o", str(out)]) == 0
+    doc = json.loads((out / "build.json").read_text())["phases"][0]["feasible_fraction"]
+    assert doc == {"fraction": 1.0, "lower": 1.0, "upper": 1.0, "samples": 0, "confidence": 1.0, "method": "exact"}
+
+
+# ------------------------------------------------------------------ scenarios and simulate
+
+SCENARIOS = '''
+[[scenarios]]
+name = "hold"
+duration = 8.0
+references = { r = [{ at = 0.0, step = 2.0 }] }
+
+[[scenarios]]
+name = "steps"
+duration = 16.0
+x0 = [6.0, 0.0]
+references = { r = [{ at = 0.0, step = 2.0 }, { at = 8.0, step = -1.0 }, { at = 12.0, ramp = 0.0, over = 2.0 }] }
+input_disturbance = { u = [{ at = 14.0, step = 0.05 }] }
+noise_std = { y = 0.0 }
+seed = 3
+'''
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.replace('r = [{ at = 0.0, step = 2.0 }] }', 'q = [{ at = 0.0, step = 2.0 }] }'),
+     r"scenarios.hold.references.q: not a reference parameter of the controller; known: r"),
+    (lambda s: s.replace("x0 = [6.0, 0.0]", "x0 = [6.0]"), r"scenarios.steps.x0: expected 2 values"),
+    (lambda s: s.replace("{ at = 8.0, step = -1.0 }", "{ at = 1.0, step = -1.0 }").replace("{ at = 0.0, step = 2.0 }, ", "{ at = 3.0, step = 2.0 }, "),
+     r"scenarios.steps.references.r\[1\].at: 1.0 s is before the previous event's end \(3.0 s\)"),
+    (lambda s: s.replace("ramp = 0.0, over = 2.0", "ramp = 0.0"), r"scenarios.steps.references.r\[2\].over: missing \(required\)"),
+    (lambda s: s.replace("u = [{ at = 14.0", "w = [{ at = 14.0"), r"scenarios.steps.input_disturbance.w: not a plant input"),
+    (lambda s: s.replace("noise_std = { y = 0.0 }", "noise_std = { y = -1.0 }"), r"scenarios.steps.noise_std.y: must be ≥ 0, got -1.0"),
+    (lambda s: s.replace("seed = 3", "seed = -3"), r"scenarios.steps.seed: must be an integer ≥ 0, got -3"),
+    (lambda s: s.replace("duration = 8.0", "duration = 0"), r"scenarios\[0\].duration|scenarios.hold.duration: must be > 0"),
+    (lambda s: s + '\n[[scenarios]]\nname = "hold"\nduration = 1.0\n', r"scenarios\[2\].name: duplicate scenario 'hold'"),
+])
+def test_scenario_config_errors_name_the_field(edit, message):
+    from empc.config import ConfigError
+    with pytest.raises(ConfigError, match=message):
+        parse_config(edit(DI + SCENARIOS))
+
+
+def test_simulate_runs_config_scenarios_and_reports_generic_metrics(tmp_path, capsys):
+    """`empc simulate` on a linear plant: the constant-reference scenario runs the compiled C,
+    the one with reference steps the Python law; metrics recomputed here from the trajectory."""
+    import json
+
+    from empc.cli import main
+    from empc.scenario import run_scenario
+
+    cfg_path = tmp_path / "di.toml"
+    cfg_path.write_text(DI + SCENARIOS)
+    assert main(["simulate", str(cfg_path), "--scenario", "list"]) == 0
+    assert "hold" in capsys.readouterr().out
+    js = tmp_path / "hold.json"
+    assert main(["simulate", str(cfg_path), "--scenario", "hold", "--json", str(js)]) == 0
+    doc = json.loads(js.read_text())
+    assert doc["controller"] == "c" and doc["seed"] == 0 and doc["duration_s"] == 8.0
+    m = doc["metrics"]
+    assert set(m) == {"tracking_rmse", "max_constraint_violation", "settling_time_s", "control_effort",
+                      "infeasible_fraction", "clamped_fraction"}
+    assert m["max_constraint_violation"] == 0.0 and m["infeasible_fraction"] == 0.0
+    # from rest to r = 2 with |u| ≤ 1: at least the bang-bang time 2·sqrt(2/1) ≈ 2.83 s
+    assert 2.8 < m["settling_time_s"]["p@0s"] < 8.0
+    assert doc["reachable_set"]["run"]["outside_fraction"] == 0.0
+
+    # the same through the API, the reference-step scenario (Python law, full state)
+    cfg = parse_config(DI + SCENARIOS)
+    res = build(cfg)
+    run = run_scenario(cfg, res, cfg.scenarios[1])
+    assert run.controller == "python" and "references built in" in run.controller_reason
+    tr, m = run.trajectory, run.metrics
+    n_s = round(cfg.Ts / cfg.h)
+    t = tr.t_samples
+    p = tr.state("p")[::n_s][:t.size]
+    r = np.where(t < 8.0, 2.0, np.where(t < 12.0, -1.0, np.clip(-1.0 + (t - 12.0) / 2.0, -1.0, 0.0)))
+    assert m["tracking_rmse"]["p"] == pytest.approx(np.sqrt(np.mean((p - r) ** 2)), rel=1e-12)
+    u = run.log["u"][:, 0]
+    assert m["control_effort"] == pytest.approx(cfg.Ts * np.sum(u ** 2), rel=1e-12)
+    # the applied input is the law's plus the disturbance from 14 s
+    np.testing.assert_allclose(tr.u_samples[:, 0] - u, np.where(t >= 14.0, 0.05, 0.0), atol=1e-15)
+    for at, start, target in ((0.0, 6.0, 2.0), (8.0, 2.0, -1.0)):
+        sel = (t >= at) & (t < at + 8.0 if at == 0.0 else t < 12.0)
+        out = np.flatnonzero(np.abs(p[sel] - target) > 0.02 * abs(target - start))
+        if out.size and out[-1] == sel.sum() - 1:  # still outside the band when the window ends
+            assert m["settling_time_s"][f"p@{at:g}s"] is None
+        else:
+            expected = t[sel][out[-1] + 1] - at if out.size else 0.0
+            assert m["settling_time_s"][f"p@{at:g}s"] == pytest.approx(expected, abs=1e-9)
+    assert m["settling_time_s"]["p@0s"] is not None
+    # x0 = 6 lies outside the box p ∈ [-5, 5]: the reachable-set check reports it
+    rs = run.reachable["run"]
+    assert rs["states"]["p"]["max_excess"] == pytest.approx(1.0, abs=1e-12)
+    assert 0 < rs["outside_fraction"] < 0.2 and m["clamped_fraction"] == pytest.approx(rs["outside_fraction"])
+
+
+def test_simulate_without_scenarios_runs_the_default(tmp_path):
+    import json
+
+    from empc.cli import main
+
+    cfg_path = tmp_path / "fo.toml"
+    cfg_path.write_text(FIRST_ORDER)
+    js = tmp_path / "out.json"
+    assert main(["simulate", str(cfg_path), "--json", str(js)]) == 0
+    doc = json.loads(js.read_text())
+    assert doc["scenario"] == "default" and doc["controller"] == "c"
+    assert doc["duration_s"] == pytest.approx(200 * 0.1)
+    # from x = 0 to r = 2 (with the drift): tracked, and settled well within the run
+    assert doc["metrics"]["settling_time_s"]["x@0s"] < 5.0
+    assert doc["metrics"]["tracking_rmse"]["x"] > 0.05
