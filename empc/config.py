@@ -68,6 +68,9 @@ class Config:
         Valid measurement range of each sensor output (``sensor.range`` or the model's
         default); ``None`` when neither gives every output (a config with a controller
         must have it).
+    scenarios : tuple of empc.scenario.ScenarioSpec
+        The ``[[scenarios]]`` of the config (``()`` when none: ``empc simulate`` then runs
+        :func:`empc.scenario.default_scenario`).
     """
 
     name: str
@@ -83,6 +86,7 @@ class Config:
     raw: Mapping[str, Any]
     controller: Any = None
     sensor_range: tuple[tuple[float, float], ...] | None = None
+    scenarios: tuple = ()
 
     @property
     def plant_model(self) -> _models.PlantModel:
@@ -114,7 +118,8 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     digest = hashlib.sha256(json.dumps(raw, sort_keys=True, default=str).encode()).hexdigest()
-    _keys(raw, "", required={"plant"}, optional={"name", "description", "sampling", "sensor", "controller"})
+    _keys(raw, "", required={"plant"}, optional={"name", "description", "sampling", "sensor", "controller",
+                                                 "scenarios"})
     name = raw.get("name", "empc")
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,31}", name):
         raise ConfigError(f"name: must be a C identifier of at most 32 characters, got {name!r}")
@@ -147,8 +152,12 @@ def parse_config(text: str, source: str = "<string>") -> Config:
             raise ConfigError(f"sensor.range.{missing[0]}: missing (the observer's valid measurement range "
                               f"[lo, hi] of output {missing[0]!r}; plant.model = {model!r} has no default)")
     sensor_range = tuple(ranges[o] for o in sensor.outputs) if all(o in ranges for o in sensor.outputs) else None
+    scenarios = ()
+    if "scenarios" in raw:
+        from .scenario_spec import parse_scenarios
+        scenarios = parse_scenarios(raw["scenarios"], plant, sensor, controller, float(h))
     return Config(name, model, plant, params, operator, float(Ts), float(h), sensor, source, digest, raw,
-                  controller, sensor_range)
+                  controller, sensor_range, scenarios)
 
 
 # --------------------------------------------------------------------------- sensor
