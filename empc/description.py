@@ -119,22 +119,19 @@ def describe_controller(cfg, designs, trees, fixed, observer, feasibility=None) 
     ``EMPC_CTL_MAX_THETA``); raises ``ValueError`` naming the phase and the limit.
     """
     from . import __version__
+    from .codegen.controller import check_structure
     from .observer import quantise_design
 
     ctl = cfg.controller
     names = [d.spec.name for d in designs]
     fixed = fixed or (None,) * len(designs)
     nu = len(cfg.plant.input_names)
-    if nu > runtime.CTL_MAX_U:
-        raise ValueError(f"inputs: {nu} exceed EMPC_CTL_MAX_U = {runtime.CTL_MAX_U}")
+    check_structure([(d.spec.name, len(d.spec.state_names), len(d.spec.references)) for d in designs],
+                    nu, len(ctl.switches))
     phases = []
     feasibility = feasibility or (None,) * len(designs)
     for d, t, f, fz in zip(designs, trees, fixed, feasibility):
-        nx, nr = len(d.spec.state_names), len(d.spec.references)
-        if nx > runtime.CTL_MAX_X or nx + nu + nr > runtime.CTL_MAX_THETA:
-            raise ValueError(f"phase {d.spec.name!r}: {nx} states and {nr} references exceed the runtime "
-                             f"limits (EMPC_CTL_MAX_X = {runtime.CTL_MAX_X}, "
-                             f"EMPC_CTL_MAX_THETA = {runtime.CTL_MAX_THETA})")
+        nx = len(d.spec.state_names)
         phases.append(PhaseDescription(d.spec.name, d.spec.model, d.spec.operator, nx,
                                        tuple(d.cmpc.theta_names), tuple(d.spec.references),
                                        tuple(int(v) for v in d.cmpc.sizes), t, f,
