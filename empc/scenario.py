@@ -172,9 +172,12 @@ def run_scenario(cfg, res, spec: ScenarioSpec, prefer: str = "auto", workdir=Non
 
 def _signal_values(cfg, d, tr, idx) -> dict[str, np.ndarray]:
     """Every state, output and derived signal of phase design ``d`` at trajectory rows ``idx``."""
-    vals = {}
-    for k, n in enumerate(tr.state_names):
-        vals[n] = tr.x[idx, k]
+    vals: dict[str, np.ndarray] = {}
+    modes = tr.mode[idx]
+    for qi, q in enumerate(cfg.plant.modes):  # a mode's states are the first columns of x, in its order
+        sel = modes == qi
+        for k, n in enumerate(q.state_names):
+            vals.setdefault(n, np.full(idx.size, np.nan))[sel] = tr.x[idx[sel], k]
     for k, n in enumerate(tr.output_names):
         vals.setdefault(n, tr.y[idx, k])
     for sgl in d.spec.mpc.signals:
@@ -194,6 +197,7 @@ def metrics(cfg, designs, spec: ScenarioSpec, tr, log) -> dict[str, Any]:
     viol = 0.0
     settle: dict[str, Any] = {}
     vals = [_signal_values(cfg, d, tr, idx) for d in designs]
+    series: dict[str, tuple] = {}  # signal -> (reference per sample or NaN, values, reference names)
 
     def ref_series(d, ref):
         if not isinstance(ref, str):
@@ -212,31 +216,10 @@ def metrics(cfg, designs, spec: ScenarioSpec, tr, log) -> dict[str, Any]:
             r = ref_series(d, trk.reference)
             e = vals[j][trk.signal] - r
             sq.setdefault(trk.signal, []).extend((e[on] ** 2).tolist())
-            # settling per reference step: the start and every event of the reference's profile
-            marks, ends = [0.0], []
-            if isinstance(trk.reference, str) and trk.reference in prof:
-                marks += [ev[1] for ev in prof[trk.reference].events if ev[0] == "step"]
-                ends = [ev[1] for ev in prof[trk.reference].events]  # any event ends a window
-            marks = sorted(set(marks))
-            for at in marks:
-                k0 = int(np.searchsorted(t, at - 1e-12))
-                nxt = [e for e in ends if e > at]
-                k1 = int(np.searchsorted(t, min(nxt) - 1e-12)) if nxt else N
-                if k0 >= k1:
-                    continue
-                before = vals[j][trk.signal][k0] if at == 0.0 else r[max(k0 - 1, 0)]
-                size = abs(r[k0] - before)
-                key = f"{trk.signal}@{at:g}s"
-                if size == 0:
-                    continue
-                out = np.abs(vals[j][trk.signal][k0:k1] - r[k0:k1]) > 0.02 * size
-                bad = np.flatnonzero(out | ~on[k0:k1])
-                if bad.size == 0:
-                    settle[key] = 0.0
-                elif bad[-1] == k1 - k0 - 1:
-                    settle[key] = None
-                else:
-                    settle[key] = float(t[k0 + bad[-1] + 1] - at)
+            sr = series.setdefault(trk.signal, (np.full(N, np.nan), vals[j][trk.signal], set()))
+            sr[0][on] = r[on]
+            if isinstance(trk.reference, str):
+                sr[2].add(trk.reference)
         for bd in mpc.bounds:
             if bd.soft:
                 continue
@@ -247,6 +230,31 @@ def metrics(cfg, designs, spec: ScenarioSpec, tr, log) -> dict[str, Any]:
         for c, inp in enumerate(mpc.inputs):
             u = log["u"][on, c]
             viol = max(viol, float(np.max(np.maximum(0.0, np.maximum(u - inp.upper, inp.lower - u)), initial=0.0)))
+    for sig, (r, sv, names) in series.items():
+        # settling per reference step: the start and every step event of the signal's
+        # references; any event of them ends a window
+        evs = [ev for nm in names if nm in prof for ev in prof[nm].events]
+        marks = sorted({0.0} | {ev[1] for ev in evs if ev[0] == "step"})
+        ends = [ev[1] for ev in evs]
+        for at in marks:
+            k0 = int(np.searchsorted(t, at - 1e-12))
+            nxt = [e for e in ends if e > at]
+            k1 = int(np.searchsorted(t, min(nxt) - 1e-12)) if nxt else N
+            if k0 >= k1 or not np.isfinite(r[k0]):
+                continue
+            before = sv[k0] if at == 0.0 else r[k0 - 1]
+            size = abs(r[k0] - before)
+            if not size > 0:
+                continue
+            # outside the band, or not tracked (another phase), counts as not settled
+            bad = np.flatnonzero(~(np.abs(sv[k0:k1] - r[k0:k1]) <= 0.02 * size))
+            key = f"{sig}@{at:g}s"
+            if bad.size == 0:
+                settle[key] = 0.0
+            elif bad[-1] == k1 - k0 - 1:
+                settle[key] = None
+            else:
+                settle[key] = float(t[k0 + bad[-1] + 1] - at)
     st = log["status"]
     return {
         "tracking_rmse": {k: float(np.sqrt(np.mean(v))) for k, v in sq.items()},

@@ -373,3 +373,93 @@ def test_simulate_without_scenarios_runs_the_default(tmp_path):
     # from x = 0 to r = 2 (with the drift): tracked, and settled well within the run
     assert doc["metrics"]["settling_time_s"]["x@0s"] < 5.0
     assert doc["metrics"]["tracking_rmse"]["x"] > 0.05
+
+
+#: A genuinely hybrid plant: free motion, then (guard p > 1) a loaded mode with more damping
+#: and an affine load; one controller phase per mode, switched on the same guard.
+TWO_MODE = '''name = "two"
+[plant]
+model = "linear"
+states = ["p", "v"]
+inputs = ["u"]
+outputs = ["y"]
+[plant.modes.free]
+A = [[0, 1], [0, -1]]
+B = [[0], [1]]
+C = [[1, 0]]
+[plant.modes.loaded]
+A = [[0, 1], [0, -3]]
+B = [[0], [1]]
+C = [[1, 0]]
+c = [0, -0.5]
+[[plant.transitions]]
+from = "free"
+to = "loaded"
+guard = "p > 1"
+event = "contact"
+[sampling]
+Ts = 0.1
+internal_step = 0.01
+[sensor]
+outputs = ["y"]
+noise_std = { y = 0.001 }
+range = { y = [-10, 10] }
+[controller]
+initial_phase = "far"
+[controller.phases.far]
+model = "free"
+references = { r = 2.0 }
+observer = { Qw = [1e-4, 1e-4], x_range = [10, 10] }
+[controller.phases.far.mpc]
+Hp = 8
+inputs = [{ name = "u", lower = -2, upper = 2, R = 0.1, prev = [-2, 2, 2] }]
+tracks = [{ signal = "p", weight = 1.0, reference = "r" }]
+references = { r = [-3, 3, 3] }
+box = { p = [-5, 5, 5], v = [-4, 4, 4] }
+terminal = "dare"
+[controller.phases.near]
+model = "loaded"
+references = { r = 2.0 }
+observer = { Qw = [1e-4, 1e-4], x_range = [10, 10] }
+[controller.phases.near.mpc]
+Hp = 8
+inputs = [{ name = "u", lower = -2, upper = 2, R = 0.1, prev = [-2, 2, 2] }]
+tracks = [{ signal = "p", weight = 1.0, reference = "r" }]
+bounds = [{ signal = "v", upper = 1.5 }]
+references = { r = [-3, 3, 3] }
+box = { p = [-5, 5, 5], v = [-4, 4, 4] }
+terminal = "dare"
+[[controller.switches]]
+name = "contact"
+from = "far"
+to = "near"
+guard = "p > 1"
+
+[[scenarios]]
+name = "contact"
+duration = 10.0
+noise_std = { y = 0.0 }
+'''
+
+
+def test_a_two_mode_plant_switches_phase_and_settles_in_the_affine_mode(tmp_path):
+    from empc.scenario import run_scenario
+
+    cfg = parse_config(TWO_MODE)
+    res = build(cfg, tmp_path / "gen")
+    run = run_scenario(cfg, res, cfg.scenarios[0], workdir=tmp_path / "cffi")
+    assert run.controller == "c"
+    tr, log = run.trajectory, run.log
+    (t_contact,) = tr.events["contact"]
+    k = int(np.argmax(log["phase"] == 1))
+    # the supervisor switches on its estimate at the first sample after the plant's guard
+    assert 0 < k and t_contact <= k * cfg.Ts < t_contact + 2 * cfg.Ts and np.all(log["phase"][k:] == 1)
+    # settled at r = 2 in the loaded mode (drift c: u_s = 0.5); the float32 C's offset is
+    # bounded as in the single-phase test (~1e-4 here), 1e-3 leaves room for the observer's
+    # fixed-point estimate
+    assert tr.state("p")[-1] == pytest.approx(2.0, abs=1e-3)
+    assert run.log["u"][-1, 0] == pytest.approx(0.5, abs=1e-2)
+    m = run.metrics
+    assert m["max_constraint_violation"] <= 1e-6 and m["infeasible_fraction"] == 0.0
+    assert m["settling_time_s"]["p@0s"] is not None and m["settling_time_s"]["p@0s"] < 8.0
+    assert run.reachable["near"]["samples"] + run.reachable["far"]["samples"] == log["phase"].size
