@@ -138,10 +138,17 @@ def _simulate_config_scenario(cfg, args: argparse.Namespace) -> int:
             print(f"reachable set: phase {ph}: {100 * r['outside_fraction']:.2f} % of its samples outside "
                   f"the parameter box (largest excess {worst}); the law saw the clamped parameter there")
     if args.json:
+        def finite(v):  # JSON has no NaN: a metric that is undefined is null
+            if isinstance(v, dict):
+                return {k: finite(x) for k, x in v.items()}
+            if isinstance(v, list):
+                return [finite(x) for x in v]
+            return None if isinstance(v, float) and not math.isfinite(v) else v
+
         doc = {"scenario": spec.name, "config": cfg.source, "config_sha256": cfg.digest,
                "seed": spec.seed, "empc_version": __version__, "duration_s": spec.duration,
                "controller": run.controller, "controller_reason": run.controller_reason,
-               "metrics": m, "reachable_set": run.reachable,
+               "metrics": finite(m), "reachable_set": finite(run.reachable),
                "events_s": {k: list(v) for k, v in run.trajectory.events.items()},
                "flags_s": dict(run.trajectory.flags)}
         _write_atomic(Path(args.json), (json.dumps(doc, indent=2, sort_keys=True, allow_nan=False) + "\n").encode())

@@ -119,10 +119,10 @@ def _choose(cfg, res, spec, prefer: str, workdir):
     """``(controller, kind, reason)``."""
     from .build import python_controller
 
-    const = all(all(p.value(t, v) == v for t in (0.0, *p.starts, spec.duration))
-                and all(e[2] == v for e in p.events)
-                for d in res.designs for r, v in zip(d.spec.mpc.references, d.spec.references)
-                for p in [dict(spec.references).get(r.name)] if p is not None)
+    prof = dict(spec.references)
+    # a profile whose every event goes to the built value is that constant
+    const = all(e[2] == v for d in res.designs for r, v in zip(d.spec.mpc.references, d.spec.references)
+                if r.name in prof for e in prof[r.name].events)
     if prefer != "python":
         if not const:
             why = "the scenario changes a reference and the compiled C has its references built in"
@@ -138,7 +138,11 @@ def _choose(cfg, res, spec, prefer: str, workdir):
                 why = f"no C toolchain ({exc})"
     else:
         why = "asked for"
-    return python_controller(cfg, res.designs), "python", f"the Python explicit law on the true state: {why}"
+    note = ""
+    if spec.output_disturbance or any((spec.noise_std or cfg.sensor.noise_std)):
+        note = " (it reads the true state: sensor noise and output disturbances do not reach it)"
+    return (python_controller(cfg, res.designs), "python",
+            f"the Python explicit law on the true state{note}: {why}")
 
 
 def run_scenario(cfg, res, spec: ScenarioSpec, prefer: str = "auto", workdir=None) -> ScenarioRun:
