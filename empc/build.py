@@ -126,7 +126,8 @@ def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False, condense
 
 def check_controller_structure(cfg: Config) -> None:
     """Refuse, before any solve, a controller whose structure the generated C cannot hold
-    (:func:`empc.codegen.controller.check_structure`: runtime sizes, switches)."""
+    (:func:`empc.codegen.controller.check_structure`: runtime sizes, switches) or whose
+    sensor the observer cannot use (a channel without noise or quantum, a missing range)."""
     from .codegen.controller import check_structure
 
     if cfg.controller is None:
@@ -137,6 +138,7 @@ def check_controller_structure(cfg: Config) -> None:
                         len(cfg.plant.input_names), len(ctl.switches))
     except ValueError as exc:
         raise BuildError(f"controller: {exc}") from None
+    _measurement_spec(cfg)  # the observer's sensor needs, before the solve
 
 
 def design_phases(cfg: Config, progress: bool = False) -> tuple[PhaseDesign, ...]:
@@ -192,18 +194,13 @@ def explicit_law(d: PhaseDesign, max_bytes: int | None = None):
         raise BuildError(f"controller.phases.{d.spec.name}: {exc} (controller.max_table_bytes)") from None
 
 
-def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
-    """Stage 3: one observer mode per phase, resets from the controller's switches.
-
-    The measured channels are the config's sensor outputs, with its delay and valid ranges
-    (``cfg.sensor_range``); σ is the sensor noise (the quantisation step/√12 for a noiseless
-    quantised channel). ``Qw``, the state ranges and the operating box of each phase are the
-    config's or the plant model's defaults.
-    """
-    from .observer import MeasurementSpec, ModeSpec, ResetSpec, design_observer
+def _measurement_spec(cfg: Config):
+    """The observer's measurement spec from the sensor: σ per channel is the noise, or the
+    quantisation step/√12 for a noiseless quantised channel; ``BuildError`` when a channel has
+    neither or a range is missing."""
+    from .observer import MeasurementSpec
 
     sen = cfg.sensor
-    idx = [cfg.plant.output_names.index(o) for o in sen.outputs]
     sigma = []
     for o, sd, q in zip(sen.outputs, sen.noise_std, sen.quantum):
         s = sd if sd > 0 else (q / np.sqrt(12.0) if q > 0 else 0.0)
@@ -214,7 +211,22 @@ def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
         raise BuildError("sensor.range: missing (the observer's valid measurement range of every output)")
     lo = tuple(r[0] for r in cfg.sensor_range)
     hi = tuple(r[1] for r in cfg.sensor_range)
-    meas = MeasurementSpec(tuple(sen.outputs), tuple(sigma), lo, hi, sen.delay)
+    return MeasurementSpec(tuple(sen.outputs), tuple(sigma), lo, hi, sen.delay)
+
+
+def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
+    """Stage 3: one observer mode per phase, resets from the controller's switches.
+
+    The measured channels are the config's sensor outputs, with its delay and valid ranges
+    (``cfg.sensor_range``); σ is the sensor noise (the quantisation step/√12 for a noiseless
+    quantised channel). ``Qw``, the state ranges and the operating box of each phase are the
+    config's or the plant model's defaults.
+    """
+    from .observer import ModeSpec, ResetSpec, design_observer
+
+    sen = cfg.sensor
+    idx = [cfg.plant.output_names.index(o) for o in sen.outputs]
+    meas = _measurement_spec(cfg)
     pm = cfg.plant_model
     modes = []
     for d in designs:

@@ -222,6 +222,9 @@ tracks = [{ signal = "p", weight = 1.0, reference = "r" }]
 references = { r = [-3, 3, 3] }
 box = { p = [-5, 5, 5], v = [-3, 3, 3] }
 '''
+    # a sensor channel the observer cannot use (no noise, no quantum)
+    with pytest.raises(BuildError, match=r"sensor.noise_std.y: the observer needs a noise level > 0"):
+        build(parse_config(DI.replace("noise_std = { y = 0.001 }", "noise_std = { y = 0.0 }")))
     cfg = parse_config(two)
     with pytest.raises(BuildError, match=r"controller: controller.switches: 2 phases and no switch"):
         check_controller_structure(cfg)
