@@ -10,7 +10,13 @@ Stages (each a plain function over frozen dataclasses):
    and build the point-location tree (:mod:`empc.explicit`), within the byte budget;
 3. :func:`design_controller_observer` — one steady-state Kalman mode per phase, with the
    measurement delay and the switches' resets (:mod:`empc.observer`);
-4. :func:`build` — collect the frozen controller description
+0. :func:`check_controller_structure` — before any solve: the runtime sizes, the switches
+   (a single-phase controller needs none), the observer's sensor; then every phase is
+   condensed (:func:`condense_phase`, which refuses e.g. a terminal target that is not
+   unique) before the first solve;
+4. :func:`feasibility` — per phase, the fraction of the parameter box where the QP is
+   feasible (exact or sampled with a confidence interval), printed and in ``build.json``;
+5. :func:`build` — collect the frozen controller description
    (:func:`empc.description.describe_controller`: per phase the law tables and formats, the
    switches, the observer's quantised tables, the runtime limits), render it
    (:func:`empc.codegen.controller.render_description`), serialise it as ``build.json`` and
