@@ -10,7 +10,13 @@ Stages (each a plain function over frozen dataclasses):
    and build the point-location tree (:mod:`empc.explicit`), within the byte budget;
 3. :func:`design_controller_observer` — one steady-state Kalman mode per phase, with the
    measurement delay and the switches' resets (:mod:`empc.observer`);
-4. :func:`build` — collect the frozen controller description
+0. :func:`check_controller_structure` — before any solve: the runtime sizes, the switches
+   (a single-phase controller needs none), the observer's sensor; then every phase is
+   condensed (:func:`condense_phase`, which refuses e.g. a terminal target that is not
+   unique) before the first solve;
+4. :func:`feasibility` — per phase, the fraction of the parameter box where the QP is
+   feasible (exact or sampled with a confidence interval), printed and in ``build.json``;
+5. :func:`build` — collect the frozen controller description
    (:func:`empc.description.describe_controller`: per phase the law tables and formats, the
    switches, the observer's quantised tables, the runtime limits), render it
    (:func:`empc.codegen.controller.render_description`), serialise it as ``build.json`` and
@@ -33,8 +39,8 @@ from .mpqp import solve
 from .mpqp.solution import MPQPSolution
 from .explicit.fixed import q31_float_bound
 
-__all__ = ["BuildError", "PhaseDesign", "design_phase", "design_phases", "python_controller",
-           "explicit_law", "design_controller_observer", "BuildResult", "build", "controller_parts",
+__all__ = ["BuildError", "PhaseDesign", "check_controller_structure", "design_phase", "design_phases", "python_controller",
+           "explicit_law", "design_controller_observer", "Feasibility", "feasibility", "BuildResult", "build", "controller_parts",
            "q31_float_bound"]
 
 
@@ -69,21 +75,37 @@ class PhaseDesign:
     warnings: tuple[str, ...] = ()
 
 
-def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> PhaseDesign:
+def _design_model(cfg: Config, phase: PhaseSpec):
+    """``(A, B, C, D, state_names, c)`` of a phase's continuous design model (``c`` the
+    plant model's affine drift, or ``None``)."""
+    where = f"controller.phases.{phase.name}"
+    A, B, C, D, names = phase_model(cfg.plant_model, cfg.plant, cfg.params, phase.model, phase.operator, where)
+    c = cfg.plant_model.design_drift(cfg.plant, cfg.params, phase.model, phase.operator, where)
+    return A, B, C, D, names, c
+
+
+def condense_phase(cfg: Config, phase: PhaseSpec) -> tuple[DiscreteModel, CondensedMPC]:
+    """The phase's ZOH design model at ``Ts`` (with its affine drift γ) and its condensed
+    MPC; a spec the model refuses (e.g. a terminal target that is not unique) is a
+    :class:`BuildError` naming the phase."""
+    A, B, C, D, names, c = _design_model(cfg, phase)
+    model = discretise(A, B, C, D, cfg.Ts, c=c, state_names=names)
+    try:
+        return model, condense(phase.mpc, model, cfg.plant.output_names)
+    except ValueError as exc:
+        raise BuildError(f"controller.phases.{phase.name}.mpc: {exc}") from None
+
+
+def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False, condensed=None) -> PhaseDesign:
     """Stage 1 for one phase (see the module docstring).
 
     A partition the solver does not certify (``sol.complete`` false: stopped at a budget,
     or ``sol.certificate`` failed) fails the build with the solver's reason (this replaced a
     sampled check that ran when a warning's text mentioned unresolved facets).
+    ``condensed`` is the phase's :func:`condense_phase` when already made.
     """
     ctl = cfg.controller
-    A, B, C, D, names = phase_model(cfg.plant_model, cfg.plant, cfg.params, phase.model, phase.operator,
-                                    f"controller.phases.{phase.name}")
-    model = discretise(A, B, C, D, cfg.Ts, state_names=names)
-    try:
-        cmpc = condense(phase.mpc, model, cfg.plant.output_names)
-    except ValueError as exc:
-        raise BuildError(f"controller.phases.{phase.name}.mpc: {exc}") from None
+    model, cmpc = condensed if condensed is not None else condense_phase(cfg, phase)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -108,11 +130,31 @@ def design_phase(cfg: Config, phase: PhaseSpec, progress: bool = False) -> Phase
     return PhaseDesign(phase, model, cmpc, sol, seconds, tuple(doubts))
 
 
+def check_controller_structure(cfg: Config) -> None:
+    """Refuse, before any solve, a controller whose structure the generated C cannot hold
+    (:func:`empc.codegen.controller.check_structure`: runtime sizes, switches) or whose
+    sensor the observer cannot use (a channel without noise or quantum, a missing range)."""
+    from .codegen.controller import check_structure
+
+    if cfg.controller is None:
+        raise BuildError(f"{cfg.source}: no [controller] section; nothing to build")
+    ctl = cfg.controller
+    try:
+        check_structure([(p.name, len(p.state_names), len(p.references)) for p in ctl.phases],
+                        len(cfg.plant.input_names), len(ctl.switches))
+    except ValueError as exc:
+        raise BuildError(f"controller: {exc}") from None
+    _measurement_spec(cfg)  # the observer's sensor needs, before the solve
+
+
 def design_phases(cfg: Config, progress: bool = False) -> tuple[PhaseDesign, ...]:
     """Stage 1 for every phase of ``cfg.controller``."""
     if cfg.controller is None:
         raise BuildError(f"{cfg.source}: no [controller] section; nothing to build")
-    return tuple(design_phase(cfg, p, progress) for p in cfg.controller.phases)
+    check_controller_structure(cfg)
+    # every phase is condensed (and so checked) before the first solve
+    condensed = [condense_phase(cfg, p) for p in cfg.controller.phases]
+    return tuple(design_phase(cfg, p, progress, c) for p, c in zip(cfg.controller.phases, condensed))
 
 
 
@@ -158,18 +200,13 @@ def explicit_law(d: PhaseDesign, max_bytes: int | None = None):
         raise BuildError(f"controller.phases.{d.spec.name}: {exc} (controller.max_table_bytes)") from None
 
 
-def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
-    """Stage 3: one observer mode per phase, resets from the controller's switches.
-
-    The measured channels are the config's sensor outputs, with its delay and valid ranges
-    (``cfg.sensor_range``); σ is the sensor noise (the quantisation step/√12 for a noiseless
-    quantised channel). ``Qw``, the state ranges and the operating box of each phase are the
-    config's or the plant model's defaults.
-    """
-    from .observer import MeasurementSpec, ModeSpec, ResetSpec, design_observer
+def _measurement_spec(cfg: Config):
+    """The observer's measurement spec from the sensor: σ per channel is the noise, or the
+    quantisation step/√12 for a noiseless quantised channel; ``BuildError`` when a channel has
+    neither or a range is missing."""
+    from .observer import MeasurementSpec
 
     sen = cfg.sensor
-    idx = [cfg.plant.output_names.index(o) for o in sen.outputs]
     sigma = []
     for o, sd, q in zip(sen.outputs, sen.noise_std, sen.quantum):
         s = sd if sd > 0 else (q / np.sqrt(12.0) if q > 0 else 0.0)
@@ -180,17 +217,31 @@ def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
         raise BuildError("sensor.range: missing (the observer's valid measurement range of every output)")
     lo = tuple(r[0] for r in cfg.sensor_range)
     hi = tuple(r[1] for r in cfg.sensor_range)
-    meas = MeasurementSpec(tuple(sen.outputs), tuple(sigma), lo, hi, sen.delay)
+    return MeasurementSpec(tuple(sen.outputs), tuple(sigma), lo, hi, sen.delay)
+
+
+def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
+    """Stage 3: one observer mode per phase, resets from the controller's switches.
+
+    The measured channels are the config's sensor outputs, with its delay and valid ranges
+    (``cfg.sensor_range``); σ is the sensor noise (the quantisation step/√12 for a noiseless
+    quantised channel). ``Qw``, the state ranges and the operating box of each phase are the
+    config's or the plant model's defaults.
+    """
+    from .observer import ModeSpec, ResetSpec, design_observer
+
+    sen = cfg.sensor
+    idx = [cfg.plant.output_names.index(o) for o in sen.outputs]
+    meas = _measurement_spec(cfg)
     pm = cfg.plant_model
     modes = []
     for d in designs:
         sp = d.spec
-        A, B, C, D, names = phase_model(pm, cfg.plant, cfg.params, sp.model, sp.operator,
-                                        f"controller.phases.{sp.name}")
+        A, B, C, D, names, c = _design_model(cfg, sp)
         dflt = pm.observer_defaults(cfg.params, sp.model, sp.operator)
         Qw, xr, oper = sp.observer_Qw or dflt.Qw, sp.observer_x_range or dflt.x_range, dflt.operating_box
         modes.append(ModeSpec(sp.name, A, B, np.asarray(C)[idx], np.asarray(D)[idx], np.asarray(Qw),
-                              tuple(xr), tuple(names), None, oper))
+                              tuple(xr), tuple(names), c, oper))
     resets = []
     for sw in cfg.controller.switches:
         E = None if sw.E is None else sw.E[idx]
@@ -201,6 +252,66 @@ def design_controller_observer(cfg: Config, designs: tuple[PhaseDesign, ...]):
         return design_observer(f"{cfg.name}_obs", modes, meas, cfg.Ts, u_range, resets)
     except ValueError as exc:
         raise BuildError(f"observer: {exc}") from None
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """Where in its parameter box a phase's QP is feasible (where the C does not FALLBACK).
+
+    Attributes
+    ----------
+    fraction : float
+        Estimated fraction of the box's volume where the QP is feasible.
+    lower, upper : float
+        Bounds of the fraction at ``confidence`` (exact when ``method == "exact"``).
+    samples : int
+        Uniform samples of the box tested (0 for an exact result).
+    confidence : float
+    method : str
+        ``"exact"``: the feasible set has no facet inside the box (the law's tree has no
+        feasibility row), so the fraction is 1; ``"sampled"``: ``samples`` points drawn
+        uniformly from the box with a fixed seed, each tested by the runtime's feasibility
+        check (:meth:`empc.explicit.tree.LawTree.feasible`), with the Clopper–Pearson
+        interval :math:`[B^{-1}(\\alpha/2; k, N-k+1),\\ B^{-1}(1-\\alpha/2; k+1, N-k)]` of the
+        binomial proportion (:math:`k` feasible of :math:`N`, :math:`\\alpha = 1 -` confidence).
+    """
+
+    fraction: float
+    lower: float
+    upper: float
+    samples: int
+    confidence: float
+    method: str
+
+    def to_json(self) -> dict:
+        return {"fraction": self.fraction, "lower": self.lower, "upper": self.upper,
+                "samples": self.samples, "confidence": self.confidence, "method": self.method}
+
+    def __str__(self) -> str:
+        if self.method == "exact":
+            return "feasible on the whole box (exact: no infeasible facet crosses it)"
+        return (f"feasible on {100 * self.fraction:.2f} % of the box ({self.samples} uniform samples; "
+                f"{100 * self.confidence:g} % interval [{100 * self.lower:.2f}, {100 * self.upper:.2f}] %)")
+
+
+def feasibility(tree, samples: int = 16384, seed: int = 0, confidence: float = 0.95) -> Feasibility:
+    """The feasible fraction of a law tree's parameter box (see :class:`Feasibility`).
+
+    Uniform in the scaled box is uniform in the physical one (the scaling is affine), so the
+    fraction is the physical volume fraction. Deterministic for a given tree.
+    """
+    from scipy.stats import beta
+
+    if tree.feas.shape[0] == 0:
+        return Feasibility(1.0, 1.0, 1.0, 0, 1.0, "exact")
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(tree.theta_min, float), np.asarray(tree.theta_max, float)
+    Theta = lo + (hi - lo) * rng.random((samples, lo.size))
+    k = int(np.count_nonzero(tree.feasible(Theta)))
+    a = 1.0 - confidence
+    lower = 0.0 if k == 0 else float(beta.ppf(a / 2, k, samples - k + 1))
+    upper = 1.0 if k == samples else float(beta.ppf(1 - a / 2, k + 1, samples - k))
+    return Feasibility(k / samples, lower, upper, samples, confidence, "sampled")
 
 
 @dataclass(frozen=True)
@@ -279,8 +390,9 @@ def build(cfg: Config, out_dir=None, progress: bool = False) -> BuildResult:
         raise BuildError(f"controller.max_table_bytes = {cfg.controller.max_table_bytes}: the laws need "
                          f"{total} bytes of tables")
     observer = design_controller_observer(cfg, designs)
+    feas = tuple(feasibility(t) for t in trees)
     try:
-        controller = describe_controller(cfg, designs, trees, fixed, observer)
+        controller = describe_controller(cfg, designs, trees, fixed, observer, feas)
         files = render_description(controller)
     except ValueError as exc:
         raise BuildError(f"code generation: {exc}") from None
