@@ -259,11 +259,16 @@ def check_regions(prob, regions, H=None, kernel="auto"):
             x, v = poly.max(Gt[j], duals)
             lps += 1
             if x is None:
-                # neither LP solver answered: bound g by the parameter box instead (t in
-                # [-1, 1]^p, an upper bound over the region, so the certificate stays sound; it
-                # can only refuse where an LP might have passed, never pass a violated row)
-                x = tc
-                v = np.abs(Gt[j]).sum()
+                # the region is not empty (it holds its Chebyshev ball), so "infeasible" is a
+                # solver failure (DAQP claims it on thin regions): ask HiGHS; failing that, bound g
+                # by the parameter box (t in [-1, 1]^p: an upper bound over the region, so the
+                # certificate stays sound; it can only refuse where an LP might have passed)
+                xh, st = _lp._highs_solve(-Gt[j], Et, et)
+                lps += 1
+                if st == "optimal":
+                    x, v = xh, float(Gt[j] @ xh)
+                else:
+                    x, v = tc, float(np.abs(Gt[j]).sum())
             v += g0[j]
             ratio = v / tol[j] if tol[j] > 0 else (np.inf if v > 0 else 0.0)
             if ratio > viol_ratio:
