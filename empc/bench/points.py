@@ -107,17 +107,7 @@ def region_centres(design, limit: int | None = None) -> np.ndarray:
 
 def leaf_of(tree, theta: np.ndarray) -> np.ndarray:
     """Tree node (leaf) the walk ends at for each row of (clamped, finite) ``theta``."""
-    th = np.atleast_2d(np.asarray(theta, float))
-    node = np.zeros(th.shape[0], np.int64)
-    while True:
-        jump = tree.node_jump[node]
-        inner = jump > 0
-        if not inner.any():
-            return node
-        ni = node[inner]
-        P = tree.planes[tree.node_index[ni]]
-        left = np.einsum("ij,ij->i", P[:, :-1], th[inner]) <= P[:, -1]
-        node[inner] = ni + jump[inner] + np.where(left, 0, 1)
+    return tree.leaf_of(theta)
 
 
 def clear_of_planes(tree, theta: np.ndarray, path) -> bool:

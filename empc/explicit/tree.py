@@ -185,20 +185,15 @@ class LawTree:
 
     def walk(self, Theta) -> np.ndarray:
         """Law index at each row of (already clamped, finite) ``Theta`` by the tree walk."""
-        Theta = np.atleast_2d(np.asarray(Theta, float))
-        node = np.zeros(Theta.shape[0], dtype=np.int64)
-        while True:
-            jump = self.node_jump[node]
-            inner = jump > 0
-            if not inner.any():
-                return self.node_index[node]
-            ni = node[inner]
-            P = self.planes[self.node_index[ni]]
-            left = np.einsum("ij,ij->i", P[:, :-1], Theta[inner]) <= P[:, -1]
-            node[inner] = ni + jump[inner] + np.where(left, 0, 1)
+        return self.node_index[self.walk_nodes(Theta)[0]]
 
-    def depth_of(self, Theta) -> np.ndarray:
-        """Hyperplane tests the walk makes for each row of ``Theta``."""
+    def leaf_of(self, Theta) -> np.ndarray:
+        """Leaf node the walk ends at for each row of (clamped, finite) ``Theta``."""
+        return self.walk_nodes(Theta)[0]
+
+    def walk_nodes(self, Theta) -> tuple[np.ndarray, np.ndarray]:
+        """``(leaf, depth)``: the node the walk ends at and the hyperplane tests it makes, for
+        each row of (clamped, finite) ``Theta`` (the C's walk: left when ``a·θ <= b``)."""
         Theta = np.atleast_2d(np.asarray(Theta, float))
         node = np.zeros(Theta.shape[0], dtype=np.int64)
         d = np.zeros(Theta.shape[0], dtype=np.int64)
@@ -206,12 +201,16 @@ class LawTree:
             jump = self.node_jump[node]
             inner = jump > 0
             if not inner.any():
-                return d
+                return node, d
             ni = node[inner]
             P = self.planes[self.node_index[ni]]
             left = np.einsum("ij,ij->i", P[:, :-1], Theta[inner]) <= P[:, -1]
             node[inner] = ni + jump[inner] + np.where(left, 0, 1)
             d[inner] += 1
+
+    def depth_of(self, Theta) -> np.ndarray:
+        """Hyperplane tests the walk makes for each row of ``Theta``."""
+        return self.walk_nodes(Theta)[1]
 
     def feasible(self, Theta) -> np.ndarray:
         """The feasibility check of the runtime (on clamped θ)."""
