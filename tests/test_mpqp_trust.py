@@ -323,3 +323,32 @@ def test_degenerate_and_ill_conditioned_family_is_exact_or_refused(seed):
     assert rep.n_unknown == 0
     assert rep.n_uncovered == 0 and rep.n_spurious == 0 and rep.n_overlap_conflicts == 0, rep
     assert rep.max_rel_error < 1e-6, rep
+
+
+def test_failed_certificate_lps_never_pass_a_row(monkeypatch):
+    """A row LP that fails is never read at the region's centre (which could pass a violated
+    row): DAQP's "infeasible" on a region holding its Chebyshev ball goes to HiGHS, and when
+    HiGHS fails too the row is bounded over the parameter box, which refuses a too-large region
+    and can only err towards refusing."""
+    from empc.mpqp import lp as lp_mod
+    from empc.mpqp.certify import check_regions
+    from empc.mpqp.problems import nutrunner
+    from empc.mpqp.solution import CriticalRegion
+    prob = nutrunner("hp60")
+    sol = solve(prob)
+    r = max(sol.regions, key=lambda q: q.E.shape[0])
+    s_ = (prob.theta_max - prob.theta_min) / 2
+    c_ = (prob.theta_max + prob.theta_min) / 2
+    Et, et = r.E * s_, r.e - r.E @ c_
+    j = int(np.flatnonzero(~((np.abs(Et).sum(axis=1) < 1 + 1e-12) & (np.abs(et - 1) < 1e-12)))[0])
+    keep = np.arange(r.E.shape[0]) != j
+    big = CriticalRegion(r.E[keep], r.e[keep], r.K, r.k, r.L, r.l, r.active, r.center, r.radius)
+    # every DAQP LP claims "infeasible": HiGHS answers instead, and the certificate is unchanged
+    monkeypatch.setattr(lp_mod.PolytopeLP, "max", lambda self, c, duals=None: (None, -np.inf))
+    good = check_regions(prob, [r])
+    assert good["ok"], good
+    bad = check_regions(prob, [big])
+    assert not bad["ok"] and bad["max_violation"] > 10
+    # HiGHS fails too: the box bound refuses the too-large region (never passes it)
+    monkeypatch.setattr(lp_mod, "_highs_solve", lambda *a, **k: (None, "failed"))
+    assert not check_regions(prob, [big])["ok"]
