@@ -372,6 +372,32 @@ def test_compiled_controller_closes_the_loop(built, tmp_path):
     assert np.mean(finals) == pytest.approx(50.0, abs=0.1) and np.std(finals) < 0.05
 
 
+def test_a_corrupted_observer_state_gives_the_safe_output_not_the_law(built, tmp_path):
+    """BAD_ARG from the observer (a corrupted header) must not leave the law running on the
+    frozen estimate (issue 20: 80 A for good): every such call gives u_safe and BAD_ARG, and
+    re-initialising recovers."""
+    from empc.sim import Sample
+    from empc.models.nutrunner.campaign import compile_controller
+    from empc.runtime import STATUS_BAD_ARG
+    cfg, res = built
+    ctl = compile_controller(cfg, res, tmp_path)
+    u_safe = np.asarray(res.trees[int(ctl._state.ctl.phase)].u_safe, float)  # the initial phase's
+    # drive it into tightening-like readings so that the law's output is far from u_safe
+    y = np.array([40.0, 50.0, 0.0, 0.0, 0.0])
+    for _ in range(5):
+        u_ok = ctl.step(Sample(0, 0.0, y, np.zeros(0), "", {}))
+    assert not ctl.status & STATUS_BAD_ARG
+    ctl._state.obs.hdr.mode = 200   # corrupted: no such observer mode
+    for _ in range(3):
+        u = ctl.step(Sample(0, 0.0, y, np.zeros(0), "", {}))
+        assert ctl.status & STATUS_BAD_ARG
+        np.testing.assert_array_equal(u, u_safe)
+    assert not np.array_equal(u_ok, u_safe)  # the law would have given something else
+    ctl.reset()
+    ctl.step(Sample(0, 0.0, y, np.zeros(0), "", {}))
+    assert not ctl.status & STATUS_BAD_ARG
+
+
 def test_failed_build_leaves_nothing(tmp_path, capsys):
     text = (ROOT / "examples" / "nutrunner.toml").read_text().replace("max_regions = 20000", "max_regions = 20")
     cfg_path = tmp_path / "small.toml"

@@ -15,7 +15,9 @@
  * empc_ctl_ops_t; the algorithm lives here. C99, no malloc, no stdio, no globals.
  *
  * Status: the or of the observer's, the supervisor's and the law's bits (empc_types.h);
- * EMPC_STATUS_BAD_ARG (output u_safe) when the header is corrupted.
+ * EMPC_STATUS_BAD_ARG (output u_safe) when the controller's header or the observer's state is
+ * corrupted: no law is applied to a stale estimate. The state stays as it is (a later call
+ * again gives u_safe and BAD_ARG); the caller recovers by re-initialising (<name>_init).
  */
 #ifndef EMPC_CONTROLLER_H
 #define EMPC_CONTROLLER_H
@@ -150,6 +152,16 @@ static inline empc_status_t empc_ctl_step_p(const empc_ctl_t *c, empc_ctl_hdr_t 
     }
     /* 1. observer: the estimate goes straight into the head of theta */
     st = c->ops.step(obs, y, h->theta);
+    if ((st & EMPC_STATUS_BAD_ARG) != 0u) {
+        /* a corrupted observer state: the estimate in theta is stale, so no law is applied to
+         * it; the safe output (recorded as the applied input) until the caller re-inits */
+        empc_ctl_safe_(c, u);
+        for (i = 0; i < c->nu; i++) {
+            h->u_prev[i] = u[i];
+        }
+        h->status = st;
+        return st;
+    }
     /* 2. supervisor, on s = [xhat; u_prev], the head of the law's theta */
     empc_ctl_theta_u_(c, h);
     sw = empc_supervisor_select_p(c->sup, h->phase, h->theta, h->samples_in_phase);
