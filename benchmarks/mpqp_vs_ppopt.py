@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from empc.mpqp import solve, verify  # noqa: E402
-from empc.mpqp.problems import double_integrator, chain_of_masses, random_mpqp, nutrunner  # noqa: E402
+from empc.models.nutrunner.mpqp_problems import tightening_mpqp  # noqa: E402
+from empc.mpqp.problems import double_integrator, chain_of_masses, random_mpqp  # noqa: E402
 
 PPOPT_ALGOS = ("combinatorial_graph", "geometric", "graph", "combinatorial")
 
@@ -55,9 +56,9 @@ def problem_set(quick: bool, stretch: bool):
                                                    (6, 10, 15), (6, 15, 20)]
     for p, n, m in rnd:
         probs.append((f"random p={p} n={n} m={m}", lambda p=p, n=n, m=m: random_mpqp(p, n, m, seed=0)))
-    probs.append(("nutrunner Hp=60 (p=9 n=3 m=29)", lambda: nutrunner("hp60")))
+    probs.append(("nutrunner Hp=60 (p=9 n=3 m=29)", lambda: tightening_mpqp("hp60")))
     if stretch:
-        probs.append(("nutrunner thesis (p=9 n=11 m=150)", lambda: nutrunner("thesis")))
+        probs.append(("nutrunner thesis (p=9 n=11 m=150)", lambda: tightening_mpqp("thesis")))
     return probs
 
 
@@ -301,7 +302,7 @@ def run_thesis_rate(args):
     7f57437 (DAQP capped at 400 iterations, HiGHS with presolve, no ``dual_bases``) and now,
     alternating in one process, each solve stopped by its time limit (printed, not written)."""
     from empc.mpqp import lp as _lp
-    prob = nutrunner(args.rate_of)
+    prob = tightening_mpqp(args.rate_of)
     h = _lp._highs_instance()
     configs = [("before 7f57437 (DAQP cap 400, HiGHS presolve, no dual_bases)", 400, "on", {"dual_bases": False}),
                ("now", _lp.DAQP_LP_ITER_LIMIT, "off", {})]
@@ -330,7 +331,7 @@ def run_ablation(args):
     probs = [("double integrator N=10", lambda: double_integrator(10)),
              ("chain of masses, 2 inputs, N=5", lambda: chain_of_masses(2, 2, 5)),
              ("random p=4 n=10 m=25", lambda: random_mpqp(4, 10, 25, seed=0)),
-             ("nutrunner Hp=60", lambda: nutrunner("hp60"))]
+             ("nutrunner Hp=60", lambda: tightening_mpqp("hp60"))]
     configs = [("all on", {})] + [(f"no {k}", {k: False}) for k in TUNING_KEYS] + \
               [("all off", {k: False for k in TUNING_KEYS})]
     cmd = "python benchmarks/mpqp_vs_ppopt.py " + " ".join(sys.argv[1:])

@@ -15,7 +15,8 @@ from empc.canonical import law_rounding_bound
 from empc.explicit.geometry import box_map, to_t
 from empc.explicit.sampling import facet_samples, region_samples
 from empc.mpqp import MPQPSolution, solve
-from empc.mpqp.problems import double_integrator, nutrunner
+from empc.models.nutrunner.mpqp_problems import tightening_mpqp
+from empc.mpqp.problems import double_integrator
 
 
 def _solve(prob):
@@ -38,7 +39,7 @@ def di5():
 
 @pytest.fixture(scope="module")
 def hp60():
-    sol = _solve(nutrunner("hp60"))
+    sol = _solve(tightening_mpqp("hp60"))
     pwa = simplify(sol)
     return sol, pwa, build_tree(pwa)
 

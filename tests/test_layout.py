@@ -25,9 +25,6 @@ PKG = ROOT / "empc"
 #: Files left out of the checks, named here so that an exception is visible (none today).
 PENDING: set[str] = set()
 COMPAT: set[str] = set()
-#: The solver's benchmark problems include the reference plant's shipped mpQPs (empc/data),
-#: and its comments cite figures measured on them.
-OTHER_BRANCH = ("empc/mpqp/",)
 
 
 def _modname(path: Path) -> str:
@@ -127,8 +124,7 @@ def test_the_reference_model_is_named_only_in_its_package_and_the_registry():
         rel = str(p.relative_to(ROOT))
         if p.is_dir() or p.suffix not in (".py", ".j2", ".c", ".h") or rel in PENDING | COMPAT:
             continue
-        if rel.startswith("empc/models/nutrunner/") or rel == "empc/models/__init__.py" or \
-                rel.startswith(OTHER_BRANCH):
+        if rel.startswith("empc/models/nutrunner/") or rel == "empc/models/__init__.py":
             continue
         for k, line in enumerate(p.read_text().splitlines(), 1):
             if re.search("nutrunner", line, re.I):

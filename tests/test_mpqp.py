@@ -11,7 +11,8 @@ import pytest
 
 from empc.mpqp import (MPQP, solve, verify, load_npz, MPQPSolution, InfeasibleProblemError,
                        NotPositiveDefiniteError, IncompleteSolutionWarning)
-from empc.mpqp.problems import double_integrator, chain_of_masses, random_mpqp, nutrunner, DATA_DIR
+from empc.models.nutrunner.mpqp_problems import tightening_mpqp
+from empc.mpqp.problems import double_integrator, chain_of_masses, random_mpqp, DATA_DIR
 
 
 def check(prob, sol, n=10_000, domain="box", **kw):
@@ -298,7 +299,7 @@ def _true_chebyshev_radius(prob, active):
     return -res.fun if res.status == 0 else -np.inf
 
 
-@pytest.mark.parametrize("make", [lambda: chain_of_masses(2, 1, N=5), lambda: nutrunner("hp60")],
+@pytest.mark.parametrize("make", [lambda: chain_of_masses(2, 1, N=5), lambda: tightening_mpqp("hp60")],
                          ids=["chain N=5", "nutrunner Hp=60"])
 def test_stored_regions_lie_inside_their_true_critical_regions(make):
     # the stored rows of a region are the facets the solver found; if it missed one, the
@@ -377,7 +378,7 @@ def test_unsolved_highs_lp_is_retried_not_taken_as_empty(monkeypatch):
     # empty, and facets of its neighbours were left unresolved (a gap in the partition)
     from empc.mpqp import lp as _lp
     from empc.mpqp.solver import _Explorer
-    prob = nutrunner("thesis")
+    prob = tightening_mpqp("thesis")
     # the LP as captured: the numpy rows bit for bit, DAQP at its default primal tolerance
     # (and DAQP's iteration cap, and HiGHS' presolve, of that time: without presolve
     # HiGHS solves this LP at 1e-10 at once, checked below)
@@ -435,7 +436,7 @@ def test_neighbour_across_thin_facet_pieces(c, nrm, warm, off, r):
     # geometric step left unresolved (possible partition gaps) before the HiGHS retry and
     # the smaller steps of neighbour_at
     from empc.mpqp.solver import _Explorer
-    ex = _Explorer(nutrunner("thesis"))
+    ex = _Explorer(tightening_mpqp("thesis"))
     c, nrm = np.array(c), np.array(nrm)
     res = ex.neighbour_at(c, r, nrm, warm, off)
     assert isinstance(res, tuple), res
@@ -454,7 +455,7 @@ def test_facet_piece_next_to_a_region_below_min_radius_is_thin_not_unresolved():
     # counted as "thin" (a sliver of the partition thinner than min_radius), not as an
     # unresolved piece (a possible gap of unknown size)
     from empc.mpqp.solver import _Explorer
-    prob = nutrunner("thesis")
+    prob = tightening_mpqp("thesis")
     ex = _Explorer(prob)
     AS, j = (0, 4, 119), 117
     data = ex.region(AS)
@@ -556,7 +557,7 @@ def test_time_limit_is_checked_inside_long_expansions(workers):
     # (hundreds of facet LPs, degenerate facets resolved piece by piece), so the limit
     # must be checked inside it; a run with time_limit=120 used to overrun to 324 s
     import time
-    prob = nutrunner("thesis")
+    prob = tightening_mpqp("thesis")
     limit = 3.0
     t0 = time.perf_counter()
     with pytest.warns(IncompleteSolutionWarning, match=r"time_limit: time limit 3 s"):
@@ -655,7 +656,7 @@ def test_tuning_switches_do_not_change_the_partition():
 def test_dual_bases_prune_facet_lps_without_changing_the_partition():
     # p = 9 (rays and the bounding box, no polar hull): the bounding-box LPs' optimal bases
     # discard rows by weak duality before their facet LPs
-    prob = nutrunner("hp60")
+    prob = tightening_mpqp("hp60")
     on = solve(prob)
     off = solve(prob, tuning={"dual_bases": False})
     assert on.complete and off.complete

@@ -12,7 +12,8 @@ from empc.mpqp import MPQP, solve, verify
 from empc.mpqp import _ckernel
 from empc.mpqp import lp as _lp
 from empc.mpqp import solver as _solver
-from empc.mpqp.problems import chain_of_masses, double_integrator, nutrunner, random_mpqp
+from empc.models.nutrunner.mpqp_problems import tightening_mpqp
+from empc.mpqp.problems import chain_of_masses, double_integrator, random_mpqp
 
 
 def _weakly_active():
@@ -27,7 +28,7 @@ PROBLEMS = {
     "random p=3": lambda: random_mpqp(3, 8, 20, seed=0),
     "random p=6": lambda: random_mpqp(6, 10, 15, seed=0),
     "chain N=3 (degenerate)": lambda: chain_of_masses(2, 1, N=3),
-    "nutrunner Hp=60 (p=9)": lambda: nutrunner("hp60"),
+    "nutrunner Hp=60 (p=9)": lambda: tightening_mpqp("hp60"),
     "weakly active (constant rows)": _weakly_active,
 }
 

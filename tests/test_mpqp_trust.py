@@ -9,7 +9,6 @@ import empc.mpqp.reduce as reduce_mod
 from empc.mpqp import (MPQP, solve, verify, MPQPSolution, InfeasibleProblemError, NotPositiveDefiniteError,
                        IncompleteSolutionWarning, LowerDimensionalFeasibleSetError)
 from empc.mpqp.problems import double_integrator, random_mpqp
-from empc.mpqp.reduce import reduce_equalities
 from empc.mpqp.solver import MAX_REGULARIZED_CONDITION
 
 
@@ -97,9 +96,9 @@ def test_certificate_with_lps_refuses_a_region_stored_too_large():
     """p = 9 (no vertex enumeration): the rows go to LPs, whose optimal bases settle the
     other rows by weak duality.  Dropping any facet of a region must still be refused."""
     from empc.mpqp.certify import check_regions
-    from empc.mpqp.problems import nutrunner
+    from empc.models.nutrunner.mpqp_problems import tightening_mpqp
     from empc.mpqp.solution import CriticalRegion
-    prob = nutrunner("hp60")
+    prob = tightening_mpqp("hp60")
     sol = solve(prob)
     res = check_regions(prob, sol.regions)
     assert res["ok"] and res["lps"] > 0
@@ -332,9 +331,9 @@ def test_failed_certificate_lps_never_pass_a_row(monkeypatch):
     and can only err towards refusing."""
     from empc.mpqp import lp as lp_mod
     from empc.mpqp.certify import check_regions
-    from empc.mpqp.problems import nutrunner
+    from empc.models.nutrunner.mpqp_problems import tightening_mpqp
     from empc.mpqp.solution import CriticalRegion
-    prob = nutrunner("hp60")
+    prob = tightening_mpqp("hp60")
     sol = solve(prob)
     r = max(sol.regions, key=lambda q: q.E.shape[0])
     s_ = (prob.theta_max - prob.theta_min) / 2

@@ -20,15 +20,15 @@ __all__ = ["chebyshev", "lp_max", "LPStats"]
 _INF = 1e30
 #: DAQP's proximal LP iterations are capped; a capped LP goes to HiGHS, which is
 #: faster on the large, badly conditioned LPs of big problems (m ~ 150, p ~ 9).  On the
-#: thesis-size nutrunner half of DAQP's successful LPs take <= 41 iterations and 6.5 % more
+#: thesis-size benchmark problem (p = 9, m = 150) half of DAQP's successful LPs take <= 41 iterations and 6.5 % more
 #: than 100, while a capped LP at 400 cost 2.4 ms before HiGHS took it (1.4 ms): at 100,
-#: 1.6x the regions per CPU second (docs/benchmarks/mpqp.md); nutrunner Hp=60: 0.26 % of
+#: 1.6x the regions per CPU second (docs/benchmarks/mpqp.md); on the Hp = 60 tightening problem 0.26 % of
 #: the LPs go to HiGHS instead.
 DAQP_LP_ITER_LIMIT = 100
 #: DAQP's primal feasibility tolerance for the LPs.  Its default, 1e-6, lets it stop on
 #: points that violate rows by up to ~4e-7 (seen on the chain of masses); the certificate
 #: (rows to 1e-10) rejects those and HiGHS re-solves them at ~2 ms each.  At 1e-9 DAQP
-#: iterates on instead (chain N=5: HiGHS LPs 70 -> 21; nutrunner Hp=60: 57 -> 37).
+#: iterates on instead (chain N=5: HiGHS LPs 70 -> 21; Hp = 60 tightening problem: 57 -> 37).
 DAQP_LP_PRIMAL_TOL = 1e-9
 
 
@@ -113,7 +113,7 @@ def _highs_instance():
         h.setOptionValue("primal_feasibility_tolerance", 1e-10)
         h.setOptionValue("dual_feasibility_tolerance", 1e-10)
         # presolve costs more than it saves on LPs of ~10 columns (captured thesis-size
-        # nutrunner LPs: 2.1 -> 1.4 ms each without it, the same answers)
+        # benchmark LPs: 2.1 -> 1.4 ms each without it, the same answers)
         h.setOptionValue("presolve", "off")
         _HIGHS = (pid, h)
     return _HIGHS[1]
@@ -155,7 +155,7 @@ def _highs_solve(c, A_ub, b_ub, A_eq=None, b_eq=None, lb=None, ub=None):
     if st == highspy.HighsModelStatus.kInfeasible:
         return None, "infeasible"
     # HiGHS can stop without a status at the 1e-10 tolerances on LPs with a wide range
-    # of row scales (nutrunner thesis: a region of Chebyshev radius 1.7e-6 came back
+    # of row scales (thesis-size benchmark problem: a region of Chebyshev radius 1.7e-6 came back
     # unsolved, was taken as empty, and left a gap).  One retry at 1e-8; its point is
     # accepted only if it satisfies every row to 1e-8 (1 + |A_i|·|x|).
     LPStats.highs_retries += 1

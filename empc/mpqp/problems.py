@@ -5,7 +5,6 @@
 * :func:`double_integrator` — condensed linear MPC of the double integrator.
 * :func:`chain_of_masses` — condensed MPC of masses coupled by springs.
 * :func:`random_mpqp` — random strictly convex mpQPs, feasible on the whole box.
-* :func:`nutrunner` — the two nutrunner tightening mpQPs shipped in ``empc/data``.
 """
 
 from __future__ import annotations
@@ -15,10 +14,9 @@ from pathlib import Path
 import numpy as np
 from scipy.linalg import expm, solve_discrete_are
 
-from .problem import MPQP, load_npz
+from .problem import MPQP
 
-__all__ = ["condense_mpc", "sparse_mpc", "double_integrator", "chain_of_masses", "random_mpqp", "nutrunner",
-           "DATA_DIR"]
+__all__ = ["condense_mpc", "sparse_mpc", "double_integrator", "chain_of_masses", "random_mpqp", "DATA_DIR"]
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 
@@ -186,10 +184,3 @@ def random_mpqp(p: int, n: int, m: int, seed: int = 0) -> MPQP:
     B = A @ T
     return MPQP(H, f, F, A, b, B, -np.ones(p), np.ones(p), name=f"random_p{p}_n{n}_m{m}_s{seed}")
 
-
-def nutrunner(which: str = "hp60") -> MPQP:
-    """The nutrunner tightening mpQPs: ``which`` is ``"hp60"`` (p=9, n=3, m=29) or ``"thesis"``."""
-    files = {"hp60": "nutrunner_tightening_hp60_hc2_mpqp.npz", "thesis": "nutrunner_tightening_thesis_mpqp.npz"}
-    if which not in files:
-        raise ValueError(f"which must be one of {sorted(files)}, got {which!r}")
-    return load_npz(DATA_DIR / files[which], name=f"nutrunner_{which}")

@@ -1258,7 +1258,7 @@ class _Explorer:
 #: the scales σ of neighbour_at, with the floor of its step (in units of tol_in) and
 #: whether it is one of the small steps: the usual σ = 1 … 1e-4 with the floor 50, then
 #: the floors 20, 10, 5 (σ = 1e-3) tried only if those accept nothing (on the thesis-size
-#: nutrunner the region beyond some facet pieces of radius 1e-8…2e-7 holds the points
+#: benchmark problem the region beyond some facet pieces of radius 1e-8…2e-7 holds the points
 #: 1e-8 beyond the facet, but not those 5e-8 or 1e-9 beyond)
 _NEIGHBOUR_STEPS = tuple((10.0 ** (-a), 50, False) for a in range(5)) + tuple((1e-3, f, True) for f in (20, 10, 5))
 
