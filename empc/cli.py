@@ -61,8 +61,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     res = pm.run_scenario(cfg, args.scenario, seed=args.seed)
     wall = time.perf_counter() - t0
     print(f"scenario {args.scenario}: {res.scenario.description}")
-    print(f"config {cfg.source} (k_j = {res.params.value('k_j'):g} Nm/rad, operator {res.scenario.operator}"
-          + (f", preload {res.preload_N:.2f} N" if res.preload_N else "") + f"), {wall:.2f} s")
+    about = pm.describe_run(res)
+    print(f"config {cfg.source}" + (f" ({about})" if about else "") + f", {wall:.2f} s")
     print(f"{'metric':<22} {'value':>12}  unit")
     for k, v in res.metrics.items():
         print(f"{k:<22} {v:>12.5g}  {units.get(k, '')}")
@@ -115,7 +115,7 @@ def _simulate_config_scenario(cfg, args: argparse.Namespace) -> int:
     if cfg.controller is None:
         raise ValueError(f"{cfg.source}: no [controller] section; a scenario runs the built controller")
     if args.plot:
-        raise ValueError(f"--plot: plant.model = {cfg.model!r} has no plot; use --json")
+        raise ValueError("--plot: scenarios from the config ([[scenarios]]) have no plot yet; use --json")
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         try:
@@ -194,11 +194,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     from .build import BuildError, build
     from .config import load_config
-    from .models.base import PlantModel
 
     cfg = load_config(args.config)
     pm = cfg.plant_model
-    if type(pm).run_report is PlantModel.run_report:
+    if not pm.provides("run_report"):
         raise ValueError(f"{cfg.source}: plant.model = {cfg.model!r} has no report campaign")
     if args.seeds < 1:
         raise ValueError(f"--seeds: must be ≥ 1, got {args.seeds}")
@@ -214,7 +213,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
             cap = _json.loads(Path(args.capability).read_text())
         except (OSError, ValueError) as exc:
             raise ValueError(f"--capability: cannot read {args.capability!r}: {exc}") from None
-        if type(pm).run_capability is PlantModel.run_capability:
+        if not pm.provides("run_capability"):
             raise ValueError(f"--capability: plant.model = {cfg.model!r} has no capability test")
         # the model checks the document's fields before its campaign starts
     out = Path(args.output) if args.output else Path("report")
@@ -252,7 +251,6 @@ def _parse_targets(text: str) -> tuple[float, ...]:
 
 def _cmd_capability(args: argparse.Namespace) -> int:
     from .config import load_config
-    from .models.base import PlantModel
 
     targets = _parse_targets(args.targets)
     if args.runs < 2:
@@ -262,7 +260,7 @@ def _cmd_capability(args: argparse.Namespace) -> int:
         raise ValueError(f"--json: output folder {str(out.parent)!r} does not exist")
     cfg = load_config(args.config)
     pm = cfg.plant_model
-    if type(pm).run_capability is PlantModel.run_capability:
+    if not pm.provides("run_capability"):
         raise ValueError(f"{cfg.source}: plant.model = {cfg.model!r} has no capability test")
     res = pm.run_capability(cfg, targets, args.runs, args.seed,
                             progress=lambda m: print(f"capability: {m}", file=sys.stderr, flush=True))

@@ -14,7 +14,7 @@ __all__ = ["scenarios_supported", "record_scenarios"]
 
 def scenarios_supported(cfg) -> None:
     """Raise :class:`ValueError` naming ``plant.model`` when its model records no bench scenarios."""
-    if not cfg.plant_model.has_bench_scenarios():
+    if not cfg.plant_model.provides("bench_scenarios"):
         raise ValueError(f"plant.model = {cfg.model!r}: empc bench has no closed-loop scenarios for this "
                          f"plant model (a PlantModel provides them with bench_scenarios())")
 

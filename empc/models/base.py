@@ -149,6 +149,11 @@ class PlantModel:
         ``params``, ``trajectory``, ``metrics`` (dict) and ``preload_N``."""
         raise ValueError(f"plant.model = {self.name!r}: this model has no scenarios")
 
+    def describe_run(self, result) -> str:
+        """One line on the plant of a :meth:`run_scenario` result for ``empc simulate``'s header
+        (``""``: nothing to add)."""
+        return ""
+
     def metric_units(self) -> Mapping[str, str]:
         """Units of the metrics :meth:`run_scenario` reports."""
         return {}
@@ -176,6 +181,7 @@ class PlantModel:
         :class:`empc.bench.recording.Recording` (readings, outputs, phases and θ of every sample)."""
         raise ValueError(f"plant.model = {self.name!r}: empc bench has no closed-loop scenarios for this model")
 
-    def has_bench_scenarios(self) -> bool:
-        """Whether :meth:`bench_scenarios` is provided (checked before the bench builds anything)."""
-        return type(self).bench_scenarios is not PlantModel.bench_scenarios
+    def provides(self, name: str) -> bool:
+        """Whether this model overrides the optional addition ``name`` (e.g. ``"run_report"``,
+        ``"bench_scenarios"``): checked by the commands before they build anything."""
+        return getattr(type(self), name) is not getattr(PlantModel, name)

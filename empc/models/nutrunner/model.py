@@ -70,6 +70,10 @@ class NutrunnerModel(PlantModel):
         from .scenarios import run_scenario
         return run_scenario(cfg, name, seed=seed)
 
+    def describe_run(self, result):
+        return (f"k_j = {result.params.value('k_j'):g} Nm/rad, operator {result.scenario.operator}"
+                + (f", preload {result.preload_N:.2f} N" if result.preload_N else ""))
+
     def metric_units(self):
         from .metrics import METRIC_UNITS
         return METRIC_UNITS
