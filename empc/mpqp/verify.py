@@ -181,17 +181,26 @@ def online_solve(prob: MPQP, Theta, regularize: float | None = None, details: bo
     With ``details=True`` also ``status`` (``"optimal"``, ``"infeasible"``, ``"unknown"``
     per row), the KKT residuals and the counts per oracle.
     """
+    from .solver import check_hessian
+
     Theta = np.atleast_2d(np.asarray(Theta, float))
-    H = np.array(prob.H)
-    if regularize is not None:
-        H = H + regularize * max(np.abs(np.diag(H)).max(), np.abs(H).max()) * np.eye(prob.n)
+    # the solver's one regularisation rule (and its checks) when regularize is given
+    H = np.array(prob.H, float) if regularize is None else check_hessian(prob.H, regularize)
     n, m, q = prob.n, prob.m, prob.meq
     N = Theta.shape[0]
     Z = np.full((N, n), np.nan)
     status = np.array(["unknown"] * N, dtype=object)
     kkt = np.full(N, np.nan)
     counts = dict(daqp=0, clarabel=0, highs=0)
-    Rc = np.linalg.cholesky(H).T
+    try:
+        Rc = np.linalg.cholesky(H).T
+    except np.linalg.LinAlgError:
+        from .solver import NotPositiveDefiniteError
+        w0 = float(np.linalg.eigvalsh(H)[0])
+        raise NotPositiveDefiniteError(
+            f"H: the online oracles (DAQP, Clarabel) need H positive definite, smallest eigenvalue "
+            f"{w0:.3e} (with equality constraints the solver needs it only on their null space); "
+            f"pass the regularize= the problem was solved with") from None
     # DAQP gets an equality written as two opposite inequalities as one equality row (the
     # same feasible set; its multiplier goes to the first row or, negated, the second)
     from .reduce import opposite_pairs
@@ -434,9 +443,9 @@ def verify(prob: MPQP, sol: MPQPSolution, n_samples: int = 10_000, seed: int = 0
         Zex[covered] = np.einsum("nij,nj->ni", Kall[idx[covered]], Theta[covered]) + kall[idx[covered]]
     both = feas & covered
     err = float(np.abs(Zex[both] - Zon[both]).max()) if both.any() else 0.0
-    H = np.array(prob.H)
-    if regularize is not None:
-        H = H + regularize * max(np.abs(np.diag(H)).max(), np.abs(H).max()) * np.eye(prob.n)
+    from .solver import check_hessian
+
+    H = np.array(prob.H, float) if regularize is None else check_hessian(prob.H, regularize)  # as online_solve
     w = np.linalg.eigvalsh(H)
     cond = float(w[-1] / w[0]) if w[0] > 0 else np.inf
     herr = 0.0
