@@ -37,10 +37,7 @@ def deepest_thetas(tree, k: int, recorded: np.ndarray | None = None) -> tuple[np
     resolution are skipped, and every kept point is checked with ``tree.depth_of``. Rows
     of ``recorded`` are added as candidates too. Returns ``(theta (k, p), depth (k,))``.
     """
-    from scipy.optimize import linprog
-
     lo, hi = np.asarray(tree.theta_min, float), np.asarray(tree.theta_max, float)
-    p = lo.size
     span = np.maximum(hi - lo, 1e-12)
     leaves = sorted(leaf_paths(tree), key=lambda lp: -len(lp[1]))
     thetas, depths = [], []
@@ -51,26 +48,12 @@ def deepest_thetas(tree, k: int, recorded: np.ndarray | None = None) -> tuple[np
             thetas.append(((lo + hi) / 2).astype(np.float32))
             depths.append(0)
             continue
-        # scaled coordinates s = (θ - lo) / span in [0, 1]; variables [s, r], maximise r
-        A, b = [], []
-        for h, left in path:
-            a, c = tree.planes[h, :-1] * span, tree.planes[h, -1] - tree.planes[h, :-1] @ lo
-            sgn = 1.0 if left else -1.0
-            A.append(np.append(sgn * a, np.linalg.norm(a)))
-            b.append(sgn * c)
-        for j in range(p):
-            e = np.zeros(p + 1)
-            e[j], e[p] = 1.0, 1.0
-            A.append(e.copy())
-            b.append(1.0)
-            e[j] = -1.0
-            A.append(e)
-            b.append(0.0)
-        res = linprog(np.append(np.zeros(p), -1.0), A_ub=np.array(A), b_ub=np.array(b),
-                      bounds=[(None, None)] * p + [(0, 1)], method="highs")
-        if res.status != 0 or res.x[-1] < 1e-6:
+        sg = np.array([1.0 if left else -1.0 for _, left in path])
+        rows = [h for h, _ in path]
+        c, r = _cheb(sg[:, None] * tree.planes[rows, :-1], sg * tree.planes[rows, -1], lo, span)
+        if c is None or r < 1e-6:
             continue
-        th = (lo + span * res.x[:p]).astype(np.float32)
+        th = c.astype(np.float32)
         d = int(tree.depth_of(th.astype(float))[0])
         if d == len(path):
             thetas.append(th)
