@@ -1,6 +1,6 @@
 """One definition of each runtime fact: the C headers, read by empc.runtime; C and Python agree.
 
-A C program compiled against ``c_runtime/`` prints every status bit, the limits and the struct
+A C program compiled against ``empc/c_runtime/`` prints every status bit, the limits and the struct
 layouts; the test compares them with what Python uses. A second test scans empc's sources for
 a re-declared status bit or limit.
 """
